@@ -1,0 +1,192 @@
+"""Frozen parameter dataclasses for every asset and for the optimisation.
+
+Plain data, no IO. The YAML schema in ``prosumer_daemon.config`` validates user input and
+converts it into these objects; everything inside the core takes these, never dicts.
+
+Discrete-time model coefficients are given for the *base step* ``SiteParams.model_dt_min``
+(15 min by default) and resampled exactly onto coarser steps by ``prosumer_daemon.models.resample``.
+Units are in the field names (kW, kWh, °C, %, h, g/kWh); signs follow the paper: consumption
+positive, PV output and discharging negative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class BandRule:
+    """A weekly band override: on ``weekdays`` (0 = Monday) from ``start_min`` to ``end_min``
+    (minutes after local midnight, end exclusive, end may be 1440) the band is [lo_c, hi_c]."""
+
+    weekdays: tuple[int, ...]
+    start_min: int
+    end_min: int
+    lo_c: float
+    hi_c: float
+
+
+@dataclass(frozen=True)
+class BandException:
+    """A dated override in local time: from ``start_local`` to ``end_local`` (ISO, naive local)."""
+
+    start_local: str
+    end_local: str
+    lo_c: float
+    hi_c: float
+
+
+@dataclass(frozen=True)
+class BandSchedule:
+    """A comfort band as a local-time weekly schedule: default band, weekly rules (later rules win),
+    dated exceptions (win over rules)."""
+
+    default_lo_c: float
+    default_hi_c: float
+    rules: tuple[BandRule, ...] = ()
+    exceptions: tuple[BandException, ...] = ()
+
+
+@dataclass(frozen=True)
+class RoomParams:
+    """One room (eqn:sh_model) on the base step:
+    T[k+1] = a·T[k] + b_kw·φ[k] + e_amb·T_amb[k] + e_irr·G[k] + c_k.
+
+    ``b_k_per_kwh_step``: K per kW of thermal input held for one base step;
+    ``e_amb``: per K of ambient; ``e_irr_k_per_w_m2``: K per W/m² of irradiance;
+    ``c_k``: constant offset per step (internal gains), K.
+    """
+
+    name: str
+    a: float
+    b_k_per_kw: float
+    e_amb: float
+    e_irr_k_per_w_m2: float
+    c_k: float
+    band: BandSchedule
+    phi_max_kw: float | None = None
+
+
+@dataclass(frozen=True)
+class SpaceHeatingParams:
+    """Space-heating heat pump (eqn:sh_cop, eqn:power_up_low_constr_SH)."""
+
+    cop: float
+    p_max_kw: float
+
+
+@dataclass(frozen=True)
+class DhwParams:
+    """DHW tank and on/off heat pump (eqn:dhw_model … eqn:power_up_low_constr_DHW), base step:
+    T[k+1] = a·T[k] + b_k_per_kw·φ[k] + e_k_per_l·m_draw[k] + e_amb·T_amb[k] + c_k
+    with m_draw in litres per base step."""
+
+    a: float
+    b_k_per_kw: float
+    e_k_per_l: float
+    c_k: float
+    cop: float
+    p_max_kw: float
+    band: BandSchedule
+    e_amb: float = 0.0
+
+
+@dataclass(frozen=True)
+class BatteryParams:
+    """Stationary battery or EV (eqn:ebat_model … eqn:EV_soc_bound_dep), SOC in %.
+
+    ``self_loss_pct_per_h``: relative loss of stored energy per hour.
+    ``departure_soc_pct``: EV only, the target at each departure (soft, DESIGN §4).
+    """
+
+    capacity_kwh: float
+    p_ch_max_kw: float
+    p_ds_max_kw: float
+    eta_ch: float
+    eta_ds: float
+    self_loss_pct_per_h: float
+    soc_min_pct: float
+    departure_soc_pct: float | None = None
+
+
+@dataclass(frozen=True)
+class PvParams:
+    """PV regression eqn:pv: P̂_pv = β0 + β1·G + β2·T_amb (kW, ≤ 0), G in W/m²."""
+
+    beta0_kw: float
+    beta1_kw_per_w_m2: float
+    beta2_kw_per_c: float
+    curtailment: bool = False
+
+
+@dataclass(frozen=True)
+class GridParams:
+    """Grid connection: big-M of eqn:net_exchange_max/min in kW."""
+
+    big_m_kw: float
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Objective weights (eqn:cost_function) in g CO₂-equivalent per unit penalty·h.
+
+    w1: above-band slacks (rooms, tank), Huber; w2: below-band slacks, Huber;
+    w3: squared SOC slacks (% ²); w4: squared tracking error (kW²) during a DSO request;
+    w_ev_departure: linear, per % of departure SOC missed (DESIGN §4 deviation 1).
+    """
+
+    w1: float
+    w2: float
+    w3: float
+    w4: float
+    w_ev_departure: float
+    huber_delta_k: float
+
+
+BinarySteps = int | None  # number of leading steps with binaries; None = all steps
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Solver policy (DESIGN §4)."""
+
+    mode: str = "milp"  # "milp" (HiGHS) or "relaxed" (Clarabel, exact penalties)
+    time_limit_s: float = 10.0
+    mip_rel_gap: float = 0.01
+    threads: int = 1
+    huber_segments: int = 4
+    soc_slack_segments: int = 4
+    dhw_binary_steps: BinarySteps = 4
+    battery_binary_steps: BinarySteps = 4
+    ev_binary_steps: BinarySteps = 4
+    grid_binary_steps: BinarySteps = 4
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """The optimisation time grid: step lengths in minutes (multiples of the base step)."""
+
+    step_minutes: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class SiteParams:
+    """Everything the controller needs to know about one site."""
+
+    name: str
+    timezone: str
+    model_dt_min: int
+    rooms: tuple[RoomParams, ...]
+    space_heating: SpaceHeatingParams
+    dhw: DhwParams
+    battery: BatteryParams
+    ev: BatteryParams
+    pv: PvParams
+    grid: GridParams
+    weights: Weights
+    horizon: GridSpec
+    solver: SolverOptions = field(default_factory=SolverOptions)
+
+    @property
+    def room_names(self) -> tuple[str, ...]:
+        return tuple(r.name for r in self.rooms)

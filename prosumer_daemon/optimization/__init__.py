@@ -1,0 +1,1 @@
+"""The emission-aware OCP: blocks per asset, penalties, input mapping, MPC solve."""

@@ -1,0 +1,213 @@
+"""The emission-aware MPC: set Parameters, solve with the solver policy, return a Plan.
+
+``MpcController.make_step(state, forecasts)`` is the controller interface (the rule-based baseline
+has the same). A solve either returns a plan — optimal, or the best incumbent when HiGHS hits its
+time limit — or raises ``SolverTimeout`` / ``SolverFailed`` (both ``SolveError``) so the caller can
+fall back. The problem is built once per (site, grid, mode) and re-solved with new Parameters.
+"""
+
+from __future__ import annotations
+
+import time
+from datetime import timedelta
+
+import cvxpy as cp
+import numpy as np
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
+from prosumer_daemon.domain.signals import Forecasts, PlantState
+from prosumer_daemon.domain.timegrid import TimeGrid
+from prosumer_daemon.errors import SolverFailed, SolverTimeout
+from prosumer_daemon.optimization.inputs import OcpInputs, prepare_inputs
+from prosumer_daemon.optimization.problem import OcpProblem
+
+# grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
+LEASE_GRACE = timedelta(minutes=5)
+
+
+def grid_for(site: SiteParams) -> TimeGrid:
+    return TimeGrid(site.horizon.step_minutes, base_min=site.model_dt_min)
+
+
+def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
+    """Write one cycle's values into the problem's Parameters (no rebuild)."""
+    r, d = ocp.rooms, ocp.dhw
+    r.x0.value = x.t_room0_c
+    r.w.value = x.w_room
+    r.lo.value = x.t_room_lo_c[:, 1:]
+    r.hi.value = x.t_room_hi_c[:, 1:]
+    d.x0.value = x.t_dhw0_c
+    d.w.value = x.w_dhw
+    d.lo.value = x.t_dhw_lo_c[1:]
+    d.hi.value = x.t_dhw_hi_c[1:]
+    ocp.bat.x0.value = x.soc_bat0_pct
+    ocp.ev.x0.value = x.soc_ev0_pct
+    ocp.ev.avail.value = x.ev_avail
+    ocp.ev.drive.value = x.ev_drive_pct
+    ocp.ev.target.value = np.nan_to_num(x.ev_target_pct[1:], nan=0.0)
+    ocp.ci_dt.value = x.ci_g_per_kwh * ocp.grid.dt_h
+    ocp.p_fix.value = x.p_fix_kw
+    ocp.p_pv_hat.value = x.p_pv_hat_kw
+    ocp.inv_cop_sh.value = x.inv_cop_sh
+    ocp.big_m.value = x.big_m_kw
+
+
+def _val(expr, shape=None) -> np.ndarray:
+    v = expr.value if hasattr(expr, "value") else expr
+    if v is None:
+        raise SolverFailed("solver returned no value for a variable")
+    return np.asarray(v, dtype=float).reshape(shape) if shape else np.asarray(v, dtype=float)
+
+
+def solve(ocp: OcpProblem, x: OcpInputs, *, time_limit_s: float | None = None,
+          warm_start: bool = True) -> tuple[SolveReport, float]:
+    """Solve once with the site's solver options. Returns the report and the wall time."""
+    opts = ocp.site.solver
+    limit = opts.time_limit_s if time_limit_s is None else time_limit_s
+    t_start = time.perf_counter()
+    set_parameters(ocp, x)
+    if ocp.mode == "milp":
+        solver, kw = cp.HIGHS, {"time_limit": float(limit), "mip_rel_gap": opts.mip_rel_gap,
+                                "threads": opts.threads, "output_flag": False}
+    else:
+        solver, kw = cp.CLARABEL, {"time_limit": float(limit)}
+    name = "HiGHS" if ocp.mode == "milp" else "Clarabel"
+    try:
+        ocp.problem.solve(solver=solver, warm_start=warm_start, **kw)
+    except cp.error.SolverError as err:
+        wall = time.perf_counter() - t_start
+        raise SolverFailed(f"{name} failed: {err}", _failed_report(name, wall, str(err))) from err
+    wall = time.perf_counter() - t_start
+    stats = ocp.problem.solver_stats
+    solver_s = float(stats.solve_time or 0.0)
+    status = ocp.problem.status
+    extra = getattr(stats, "extra_stats", None)
+    gap = None
+    if ocp.mode == "milp" and ocp.n_binaries and extra is not None:
+        gap = float(getattr(extra, "mip_gap", np.nan))
+        if not np.isfinite(gap) or gap > 1e29:
+            gap = None
+    if status == cp.USER_LIMIT:
+        feasible = extra is not None and getattr(extra, "primal_solution_status", 0) == 2
+        if not feasible or ocp.p_gtb.value is None:
+            raise SolverTimeout(f"{name} reached its {limit:g} s limit without a plan",
+                                _failed_report(name, wall, "time limit without incumbent"))
+        status_txt = "time_limit"
+    elif status == cp.OPTIMAL:
+        status_txt = "optimal"
+    elif status == cp.OPTIMAL_INACCURATE:
+        status_txt = "optimal_inaccurate"
+    else:
+        raise SolverFailed(f"{name} returned status {status}",
+                           _failed_report(name, wall, f"status {status}"))
+    for v in ocp.problem.variables():
+        if v.value is None or not np.all(np.isfinite(v.value)):
+            raise SolverFailed(f"{name} returned a non-finite value for {v.name()}",
+                               _failed_report(name, wall, "non-finite solution"))
+    c = ocp.costs
+    emissions_g = float(np.dot(ocp.ci_dt.value, np.maximum(_val(ocp.p_gtb), 0.0)))
+    penalties = {k: p.exact_cost() for k, p in c.penalties.items()}
+    dep_g = float(_val(c.ev_departure_g))
+    report = SolveReport(
+        status=status_txt, solver=name, wall_s=wall, solver_s=solver_s,
+        update_s=max(wall - solver_s, 0.0), emissions_kg=emissions_g / 1000.0,
+        penalties_g=penalties, ev_departure_penalty_g=dep_g,
+        objective_exact_g=emissions_g + sum(penalties.values()) + dep_g,
+        objective_solver_g=float(ocp.problem.value), mip_gap=gap,
+        n_binaries=ocp.n_binaries,
+        message=("clamped " + ", ".join(x.clamped)) if x.clamped else "",
+    )
+    return report, wall
+
+
+def _failed_report(solver: str, wall: float, message: str) -> SolveReport:
+    return SolveReport(status="failed", solver=solver, wall_s=wall, solver_s=0.0, update_s=0.0,
+                       emissions_kg=float("nan"), penalties_g={}, ev_departure_penalty_g=0.0,
+                       objective_exact_g=float("nan"), objective_solver_g=None, mip_gap=None,
+                       message=message)
+
+
+def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller: str) -> Plan:
+    """Read the solved trajectories into a Plan with its first-step setpoints."""
+    site, grid = ocp.site, ocp.grid
+    names = site.room_names
+    t_room = _val(ocp.rooms.t)
+    phi = np.maximum(_val(ocp.rooms.phi), 0.0)
+    z = np.clip(_val(ocp.dhw.z), 0.0, 1.0)
+    p_pv = _val(ocp.p_pv) if site.pv.curtailment else x.p_pv_hat_kw
+    p_bat_ch, p_bat_ds = _val(ocp.bat.p_ch), _val(ocp.bat.p_ds)
+    p_ev_ch, p_ev_ds = _val(ocp.ev.p_ch), _val(ocp.ev.p_ds)
+    p_sh = phi.sum(axis=0) * x.inv_cop_sh
+    starts = tuple(grid.starts(x.t0_utc))
+    dt0 = timedelta(hours=float(grid.dt_h[0]))
+    limit = None
+    if site.pv.curtailment and p_pv[0] > x.p_pv_hat_kw[0] + 1e-6:
+        limit = float(-p_pv[0])
+    sp = Setpoints(
+        phi_sh_kw={n: float(phi[i, 0]) for i, n in enumerate(names)},
+        p_sh_kw=float(p_sh[0]),
+        dhw_on=bool(z[0] >= 0.5),
+        p_dhw_kw=float(site.dhw.p_max_kw if z[0] >= 0.5 else 0.0),
+        p_bat_kw=float(p_bat_ch[0] + p_bat_ds[0]),
+        p_ev_kw=float(p_ev_ch[0] + p_ev_ds[0]),
+        p_pv_limit_kw=limit,
+        valid_from_utc=x.t0_utc,
+        valid_until_utc=x.t0_utc + dt0 + LEASE_GRACE,
+    )
+    return Plan(
+        controller=controller, t0_utc=x.t0_utc, starts_utc=starts, dt_h=grid.dt_h,
+        t_room_c={n: t_room[i] for i, n in enumerate(names)},
+        phi_sh_kw={n: phi[i] for i, n in enumerate(names)},
+        p_sh_kw=p_sh, t_dhw_c=_val(ocp.dhw.t), z_dhw=z, p_dhw_kw=site.dhw.p_max_kw * z,
+        soc_bat_pct=_val(ocp.bat.soc), p_bat_ch_kw=p_bat_ch, p_bat_ds_kw=p_bat_ds,
+        soc_ev_pct=_val(ocp.ev.soc), p_ev_ch_kw=p_ev_ch, p_ev_ds_kw=p_ev_ds,
+        ev_connected=x.ev_avail, p_pv_kw=p_pv, p_pv_forecast_kw=x.p_pv_hat_kw,
+        p_fix_kw=x.p_fix_kw, p_gtb_kw=np.maximum(_val(ocp.p_gtb), 0.0),
+        p_btg_kw=np.minimum(_val(ocp.p_btg), 0.0), ci_g_per_kwh=x.ci_g_per_kwh,
+        t_room_lo_c={n: x.t_room_lo_c[i] for i, n in enumerate(names)},
+        t_room_hi_c={n: x.t_room_hi_c[i] for i, n in enumerate(names)},
+        t_dhw_lo_c=x.t_dhw_lo_c, t_dhw_hi_c=x.t_dhw_hi_c,
+        soc_bat_min_pct=site.battery.soc_min_pct, soc_ev_min_pct=site.ev.soc_min_pct,
+        ev_target_soc_pct=x.ev_target_pct, setpoints=sp, report=report,
+    )
+
+
+class MpcController:
+    """The paper's emission-aware MPC with the DESIGN §4 solver policy.
+
+    ``mode`` overrides the site's solver mode ("milp" or "relaxed"). Problems are cached per mode;
+    ``rebuild()`` is needed only after a structural change (new SiteParams or grid).
+    """
+
+    name = "mpc"
+
+    def __init__(self, site: SiteParams, mode: str | None = None, grid: TimeGrid | None = None,
+                 warm_start: bool = True):
+        self.site = site
+        self.grid = grid or grid_for(site)
+        self.mode = mode or site.solver.mode
+        self.warm_start = warm_start
+        self._ocp: OcpProblem | None = None
+        self.build_s = 0.0
+
+    @property
+    def ocp(self) -> OcpProblem:
+        if self._ocp is None:
+            t = time.perf_counter()
+            self._ocp = OcpProblem(self.site, self.grid, self.mode)
+            self.build_s = time.perf_counter() - t
+        return self._ocp
+
+    def rebuild(self, site: SiteParams | None = None, grid: TimeGrid | None = None) -> None:
+        if site is not None:
+            self.site = site
+            self.grid = grid or grid_for(site)
+        elif grid is not None:
+            self.grid = grid
+        self._ocp = None
+
+    def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan:
+        x = prepare_inputs(self.site, self.grid, state, forecasts)
+        report, _ = solve(self.ocp, x, warm_start=self.warm_start)
+        return extract_plan(self.ocp, x, report, self.name)

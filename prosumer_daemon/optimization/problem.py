@@ -1,0 +1,236 @@
+"""The emission-aware OCP (eqn:gb1_optimization) built once as a DPP cvxpy problem.
+
+One block per asset declares its variables, constraints, costs and Parameters. Model coefficients
+and the grid are constants (a change rebuilds, ≈0.1 s); everything that changes each cycle (initial
+states, disturbances from forecasts, comfort bands, carbon intensity, PV and load forecasts, EV
+availability, drive energy and departure targets, big-M) is a Parameter, so a re-solve only maps
+new Parameter values.
+
+Two modes (DESIGN §4): ``milp`` — HiGHS, DHW on/off binary and the exclusivity binaries on the
+first steps (configurable, "all" allowed), every convex penalty piecewise-linear; ``relaxed`` —
+Clarabel, all binaries continuous in [0, 1], exact Huber and squared penalties.
+
+Deviations from the paper, on purpose (DESIGN §4): the EV departure SOC is soft with a large
+linear penalty, applied at each departure boundary inside the horizon; PV has an optional
+curtailment variable P̂_pv ≤ P_pv ≤ 0 (``PvParams.curtailment``), otherwise P_pv = P̂_pv.
+
+Indexing: states on boundaries 0..N (0 = measured), inputs on steps 0..N-1; a slack on boundary
+k+1 is weighted with the length of step k.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from prosumer_daemon.domain.params import BatteryParams, SiteParams
+from prosumer_daemon.domain.timegrid import TimeGrid
+from prosumer_daemon.models.assets import resample, storage_coefficients
+from prosumer_daemon.optimization.penalties import SlackPenalty
+
+
+def binary_count(setting: int | None, n: int) -> int:
+    """Number of leading steps with binaries (None = all)."""
+    return n if setting is None else max(0, min(int(setting), n))
+
+
+def _switch(name: str, n: int, n_bin: int, integer: bool):
+    """A switch vector of length n: boolean on the first n_bin steps, continuous [0,1] after."""
+    parts = []
+    if integer and n_bin > 0:
+        parts.append(cp.Variable(n_bin, boolean=True, name=f"{name}_bin"))
+    rest = n - (n_bin if integer else 0)
+    if rest > 0:
+        parts.append(cp.Variable(rest, bounds=[0.0, 1.0], name=f"{name}_rel"))
+    return parts[0] if len(parts) == 1 else cp.hstack(parts)
+
+
+@dataclass
+class Costs:
+    """Objective terms as cvxpy expressions (solver's own form: PWL in milp)."""
+
+    emissions_g: cp.Expression
+    penalties: dict[str, SlackPenalty]
+    ev_departure_g: cp.Expression
+
+
+class RoomsBlock:
+    """eqn:sh_model, eqn:sh_cop, eqn:SH_temp_bound/soft, eqn:power_up_low_constr_SH."""
+
+    def __init__(self, site: SiteParams, grid: TimeGrid, pwl: bool, inv_cop_sh: cp.Parameter):
+        r, n = len(site.rooms), grid.n
+        unit = np.zeros(grid.n_base)
+        self.a = np.array([resample(rm.a, unit, grid).a for rm in site.rooms])
+        self.gb = np.array([resample(rm.a, unit, grid).gain * rm.b_k_per_kw for rm in site.rooms])
+        self.x0 = cp.Parameter(r, name="t_room0")
+        self.w = cp.Parameter((r, n), name="w_room")
+        self.lo = cp.Parameter((r, n), name="t_room_lo")
+        self.hi = cp.Parameter((r, n), name="t_room_hi")
+        phi_hi = np.array([[np.inf if rm.phi_max_kw is None else rm.phi_max_kw] * n
+                           for rm in site.rooms])
+        self.phi = cp.Variable((r, n), name="phi_sh", bounds=[np.zeros((r, n)), phi_hi])
+        self.t = cp.Variable((r, n + 1), name="t_room")
+        dtw = np.broadcast_to(grid.dt_h, (r, n))
+        w = site.weights
+        self.pen_hi = SlackPenalty("eps_sh_hi", (r, n), w.w1 * dtw, "huber", w.huber_delta_k,
+                                   site.solver.huber_segments, pwl)
+        self.pen_lo = SlackPenalty("eps_sh_lo", (r, n), w.w2 * dtw, "huber", w.huber_delta_k,
+                                   site.solver.huber_segments, pwl)
+        self.p_sh = cp.multiply(inv_cop_sh, cp.sum(self.phi, axis=0))
+        self.constraints = [
+            self.t[:, 0] == self.x0,
+            self.t[:, 1:] == cp.multiply(self.a, self.t[:, :-1]) + cp.multiply(self.gb, self.phi)
+            + self.w,
+            self.t[:, 1:] >= self.lo - self.pen_lo.slack,
+            self.t[:, 1:] <= self.hi + self.pen_hi.slack,
+            self.p_sh <= site.space_heating.p_max_kw,
+        ]
+
+
+class DhwBlock:
+    """eqn:dhw_model, eqn:dhw_cop, eqn:DHW_temp_bound/soft, eqn:power_up_low_constr_DHW."""
+
+    def __init__(self, site: SiteParams, grid: TimeGrid, pwl: bool):
+        n, d = grid.n, site.dhw
+        rs = resample(d.a, np.zeros(grid.n_base), grid)
+        self.a = rs.a
+        self.gz = rs.gain * d.b_k_per_kw * d.cop * d.p_max_kw  # K per unit of switch over a step
+        self.x0 = cp.Parameter(name="t_dhw0")
+        self.w = cp.Parameter(n, name="w_dhw")
+        self.lo = cp.Parameter(n, name="t_dhw_lo")
+        self.hi = cp.Parameter(n, name="t_dhw_hi")
+        self.n_bin = binary_count(site.solver.dhw_binary_steps, n)
+        self.z = _switch("z_dhw", n, self.n_bin, pwl)
+        self.t = cp.Variable(n + 1, name="t_dhw")
+        self.p = d.p_max_kw * self.z
+        w = site.weights
+        self.pen_hi = SlackPenalty("eps_dhw_hi", (n,), w.w1 * grid.dt_h, "huber",
+                                   w.huber_delta_k, site.solver.huber_segments, pwl)
+        self.pen_lo = SlackPenalty("eps_dhw_lo", (n,), w.w2 * grid.dt_h, "huber",
+                                   w.huber_delta_k, site.solver.huber_segments, pwl)
+        self.constraints = [
+            self.t[0] == self.x0,
+            self.t[1:] == cp.multiply(self.a, self.t[:-1]) + cp.multiply(self.gz, self.z) + self.w,
+            self.t[1:] >= self.lo - self.pen_lo.slack,
+            self.t[1:] <= self.hi + self.pen_hi.slack,
+        ]
+
+
+class StorageBlock:
+    """Battery (eqn:ebat_model … eqn:ebat_soft) or EV (eqn:ev_model … eqn:EV_soc_bound_dep).
+
+    For the EV, ``avail`` (fraction of each step plugged in), ``drive`` (SOC % taken by driving)
+    and ``target`` (departure SOC at boundaries 1..N, 0 where none) are Parameters.
+    """
+
+    def __init__(self, name: str, p: BatteryParams, grid: TimeGrid, site: SiteParams, pwl: bool,
+                 n_bin_setting: int | None, ev: bool):
+        n = grid.n
+        base = storage_coefficients(p, site.model_dt_min / 60.0)
+        rs = resample(base.a, np.zeros(grid.n_base), grid)
+        self.a = rs.a
+        self.g_ch = rs.gain * base.b_ch_pct_per_kw
+        self.g_ds = rs.gain * base.b_ds_pct_per_kw
+        self.x0 = cp.Parameter(name=f"soc_{name}0")
+        self.soc = cp.Variable(n + 1, name=f"soc_{name}")
+        self.p_ch = cp.Variable(n, name=f"p_{name}_ch", bounds=[0.0, p.p_ch_max_kw])
+        self.p_ds = cp.Variable(n, name=f"p_{name}_ds", bounds=[-p.p_ds_max_kw, 0.0])
+        self.n_bin = binary_count(n_bin_setting, n) if pwl else 0
+        w = site.weights
+        span = max(p.soc_min_pct, 1.0)
+        self.pen = SlackPenalty(f"eps_{name}", (n,), w.w3 * grid.dt_h, "square", span,
+                                site.solver.soc_slack_segments, pwl)
+        dyn = cp.multiply(self.a, self.soc[:-1]) + cp.multiply(self.g_ch, self.p_ch) + cp.multiply(
+            self.g_ds, self.p_ds)
+        self.constraints = [
+            self.soc[0] == self.x0,
+            self.soc[1:] <= 100.0,
+            self.soc[1:] >= p.soc_min_pct - self.pen.slack,
+        ]
+        if self.n_bin:
+            z = cp.Variable(self.n_bin, boolean=True, name=f"z_{name}")
+            self.constraints += [
+                self.p_ch[: self.n_bin] <= p.p_ch_max_kw * z,
+                self.p_ds[: self.n_bin] >= -p.p_ds_max_kw * (1 - z),
+            ]
+        self.avail = self.drive = self.target = self.dep_slack = None
+        if ev:
+            self.avail = cp.Parameter(n, name="ev_avail", nonneg=True)
+            self.drive = cp.Parameter(n, name="ev_drive_pct", nonneg=True)
+            self.target = cp.Parameter(n, name="ev_target_pct", nonneg=True)
+            self.dep_slack = cp.Variable(n, name="ev_dep_slack", nonneg=True)
+            dyn = dyn - self.drive
+            self.constraints += [
+                self.p_ch <= p.p_ch_max_kw * self.avail,
+                self.p_ds >= -p.p_ds_max_kw * self.avail,
+                self.dep_slack >= self.target - self.soc[1:],
+            ]
+        self.constraints.append(self.soc[1:] == dyn)
+
+
+class OcpProblem:
+    """The whole-building OCP for one site and grid, in one mode ("milp" or "relaxed")."""
+
+    def __init__(self, site: SiteParams, grid: TimeGrid, mode: str = "milp"):
+        if mode not in ("milp", "relaxed"):
+            raise ValueError(f"unknown OCP mode {mode!r}")
+        self.site, self.grid, self.mode = site, grid, mode
+        pwl = mode == "milp"
+        n = grid.n
+        self.inv_cop_sh = cp.Parameter(n, name="inv_cop_sh", nonneg=True)
+        self.rooms = RoomsBlock(site, grid, pwl, self.inv_cop_sh)
+        self.dhw = DhwBlock(site, grid, pwl)
+        s = site.solver
+        self.bat = StorageBlock("bat", site.battery, grid, site, pwl, s.battery_binary_steps, False)
+        self.ev = StorageBlock("ev", site.ev, grid, site, pwl, s.ev_binary_steps, True)
+        # PV (eqn:pv forecast as a Parameter; optional curtailment)
+        self.p_pv_hat = cp.Parameter(n, name="p_pv_hat", nonpos=True)
+        cons = []
+        if site.pv.curtailment:
+            self.p_pv = cp.Variable(n, name="p_pv", nonpos=True)
+            cons.append(self.p_pv >= self.p_pv_hat)
+        else:
+            self.p_pv = self.p_pv_hat
+        self.p_fix = cp.Parameter(n, name="p_fix", nonneg=True)
+        # grid (eqn:SH_plus_DHW_power … eqn:net_exchange_min)
+        self.big_m = cp.Parameter(name="big_m", nonneg=True)
+        self.p_gtb = cp.Variable(n, name="p_gtb", nonneg=True)
+        self.p_btg = cp.Variable(n, name="p_btg", nonpos=True)
+        self.n_bin_grid = binary_count(s.grid_binary_steps, n) if pwl else 0
+        if self.n_bin_grid:
+            zg = cp.Variable(self.n_bin_grid, boolean=True, name="z_grid")
+            cons += [self.p_gtb[: self.n_bin_grid] <= self.big_m * zg,
+                     self.p_btg[: self.n_bin_grid] >= -self.big_m * (1 - zg)]
+        self.p_load = (self.rooms.p_sh + self.dhw.p + self.bat.p_ch + self.bat.p_ds + self.ev.p_ch
+                       + self.ev.p_ds + self.p_pv + self.p_fix)
+        cons += [self.p_gtb + self.p_btg == self.p_load,
+                 self.p_gtb <= self.big_m, self.p_btg >= -self.big_m]
+        # objective eqn:cost_function
+        self.ci_dt = cp.Parameter(n, name="ci_dt", nonneg=True)  # g/kWh · h
+        penalties = {p.name: p for p in (self.rooms.pen_hi, self.rooms.pen_lo, self.dhw.pen_hi,
+                                         self.dhw.pen_lo, self.bat.pen, self.ev.pen)}
+        self.costs = Costs(
+            emissions_g=self.ci_dt @ self.p_gtb,
+            penalties=penalties,
+            ev_departure_g=site.weights.w_ev_departure * cp.sum(self.ev.dep_slack),
+        )
+        objective = (self.costs.emissions_g + sum(p.cost for p in penalties.values())
+                     + self.costs.ev_departure_g)
+        self.constraints = (self.rooms.constraints + self.dhw.constraints + self.bat.constraints
+                            + self.ev.constraints + cons
+                            + [pen_c for p in penalties.values() for pen_c in p.constraints])
+        self.problem = cp.Problem(cp.Minimize(objective), self.constraints)
+
+    @property
+    def parameters(self) -> dict[str, cp.Parameter]:
+        return {p.name(): p for p in self.problem.parameters()}
+
+    def is_dpp(self) -> bool:
+        return self.problem.is_dcp(dpp=True)
+
+    @property
+    def n_binaries(self) -> int:
+        return sum(int(np.prod(v.shape)) for v in self.problem.variables()
+                   if v.attributes.get("boolean"))

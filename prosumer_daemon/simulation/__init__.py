@@ -1,0 +1,1 @@
+"""Virtual testbed: simulated plant and shipped reference inputs."""
