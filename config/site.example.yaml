@@ -1,7 +1,7 @@
 # Site configuration: the building of Cai & Heer (Empa NEST, UMAR unit).
 #
 # Check a file with `prosumer-daemon check-config <file>`. An error names the path, the line
-# and the value, e.g. "rooms[1].model.a (line 52): must be in (0, 1] (a stable model) (got 1.5)".
+# and the value, e.g. "rooms[1].model.a (line 57): must be in (0, 1] (a stable model) (got 1.5)".
 # An unknown or misspelt key is an error too.
 #
 # Units are in the key names: _kw, _kwh, _pct (0–100), _c (°C), _k (kelvin), _min, _s.

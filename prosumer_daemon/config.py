@@ -4,10 +4,12 @@ This module reads the site YAML file (and nothing else) and turns it into the fr
 ``prosumer_daemon.domain.params``; the core never sees the YAML or these pydantic models. The
 schema is documented field by field in ``config/site.example.yaml``.
 
-Every problem is reported at once, each as ``<yaml.path[2].field> (line N): <message> (got <value>)``
-in one ``ConfigError``. Checking happens in two passes: pydantic checks every field (types, ranges,
-"HH:MM" times, band lo ≤ hi, …); when those pass, the checks that span sections run (unique room
-names, horizon steps against ``model_dt_min``, big-M against the device maxima).
+Every problem is reported at once in one ``ConfigError``, each as
+``<yaml.path[2].field> (line N): <message> (got <value>)``; ``ConfigError.problems`` holds the
+pairs ``("<path> (line N)", "<message> (got <value>)")``. Checking happens in two passes: pydantic
+checks every field (types, ranges, "HH:MM" times, band lo ≤ hi, soc_min < departure SOC, …); when
+those pass, the checks that span sections run (unique room names, horizon steps against
+``model_dt_min``, big-M against the device maxima). YAML duplicate keys are reported too.
 
 Public API: ``load_site_config``, ``parse_site_config``, ``check_config_main``.
 """
@@ -132,7 +134,7 @@ def _binary_steps(value: Any) -> int | None:
 def _timezone(value: str) -> str:
     try:
         ZoneInfo(value)
-    except (ZoneInfoNotFoundError, ValueError):
+    except (ZoneInfoNotFoundError, ValueError, OSError):  # OSError: e.g. "Europe" is a folder
         raise ValueError("unknown time zone; use an IANA name such as Europe/Zurich") from None
     return value
 
@@ -384,15 +386,16 @@ def _cross_checks(cfg: SiteConfig) -> list[tuple[Loc, str, Any]]:
         first_index.setdefault(room.name, i)
 
     dt = cfg.model_dt_min
-    key = "steps" if cfg.horizon.steps is not None else "uniform"
     for i, block in enumerate(cfg.horizon.blocks):
         if block.minutes % dt:
-            loc = (
-                ("horizon", "steps", i, "minutes")
-                if key == "steps"
-                else ("horizon", key, "minutes")
-            )
-            problems.append((loc, f"must be a multiple of model_dt_min ({dt} min)", block.minutes))
+            if cfg.horizon.steps is not None:
+                loc: Loc = ("horizon", "steps", i, "minutes")
+            else:
+                loc = ("horizon", "uniform", "minutes")
+            msg = f"must be a multiple of model_dt_min ({dt} min)"
+            if "horizon" not in cfg.model_fields_set:
+                msg += " (this is the default horizon: set horizon for this model_dt_min)"
+            problems.append((loc, msg, block.minutes))
 
     maxima = device_max_kw(cfg)
     total = sum(maxima.values())
@@ -630,6 +633,16 @@ def _from_pydantic(err: dict) -> _Problem:
     return _Problem(loc, message, err.get("input"))
 
 
+def _raw_at(data: Any, loc: Loc, default: Any) -> Any:
+    """The value at ``loc`` as the user wrote it (``default`` if it is not there)."""
+    for part in loc:
+        try:
+            data = data[part]
+        except (KeyError, IndexError, TypeError):
+            return default
+    return data
+
+
 def _short_repr(value: Any, limit: int = 80) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."
@@ -658,7 +671,9 @@ def _parse(data: Any, source: str, root: yaml.Node | None) -> SiteParams:
     except ValidationError as err:
         problems += [_from_pydantic(e) for e in err.errors()]
         _raise(source, problems, root)
-    problems += [_Problem(loc, msg, value) for loc, msg, value in _cross_checks(cfg)]
+    problems += [
+        _Problem(loc, msg, _raw_at(data, loc, value)) for loc, msg, value in _cross_checks(cfg)
+    ]
     if problems:
         _raise(source, problems, root)
     return to_site_params(cfg)

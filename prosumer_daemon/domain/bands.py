@@ -30,9 +30,9 @@ def bands_at(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper band (°C) of ``schedule`` at each instant of ``times_utc``.
 
-    ``times_utc``: timezone-aware instants (UTC expected; other zones are converted); ``tz``: the IANA name of the
-    schedule's local time zone, e.g. ``"Europe/Zurich"``. Returns ``(lo_c, hi_c)``, two float arrays
-    of the same length as ``times_utc``.
+    ``times_utc``: timezone-aware instants (UTC expected; other zones are converted);
+    ``tz``: the IANA name of the schedule's local time zone, e.g. ``"Europe/Zurich"``.
+    Returns ``(lo_c, hi_c)``, two float arrays of the same length as ``times_utc``.
     """
     if isinstance(times_utc, pd.DatetimeIndex):
         if times_utc.tz is None:
@@ -50,7 +50,7 @@ def bands_at(
         return lo, hi
 
     if schedule.rules:
-        weekday = np.asarray(local.weekday)
+        weekday = np.asarray(local.day_of_week)  # 0 = Monday
         second_of_day = np.asarray(local.hour * 3600 + local.minute * 60 + local.second)
         for rule in schedule.rules:  # in order: a later rule overwrites an earlier one
             hit = (

@@ -99,11 +99,15 @@ def _parse_inputs(fh: IO[bytes] | IO[str]) -> pd.DataFrame:
         raise DataError(f"{what}: duplicate timestamps, e.g. {idx[idx.duplicated()][0]}")
     bad = np.flatnonzero(np.diff(idx.to_numpy()) != np.timedelta64(STEP))
     if bad.size:
-        raise DataError(f"{what}: index is not a regular 15-min grid at {idx[bad[0]]} "
-                        f"(next stamp {idx[bad[0] + 1]})")
+        raise DataError(
+            f"{what}: index is not a regular 15-min grid at {idx[bad[0]]} "
+            f"(next stamp {idx[bad[0] + 1]})"
+        )
     if idx[0] != DATA_START_UTC or idx[-1] + STEP != DATA_END_UTC:
-        raise DataError(f"{what}: covers {idx[0]} … {idx[-1] + STEP}, expected "
-                        f"{DATA_START_UTC} … {DATA_END_UTC}")
+        raise DataError(
+            f"{what}: covers {idx[0]} … {idx[-1] + STEP}, expected "
+            f"{DATA_START_UTC} … {DATA_END_UTC}"
+        )
     try:
         frame = raw[list(COLUMNS)].astype(float)
     except ValueError as exc:
@@ -112,8 +116,10 @@ def _parse_inputs(fh: IO[bytes] | IO[str]) -> pd.DataFrame:
     for col in ("ci_g_per_kwh", "t_amb_c", "ghi_w_per_m2", "p_fix_kw"):
         v = frame[col].to_numpy()
         if not np.isfinite(v).all():
-            raise DataError(f"{what}: {col} has missing or non-finite values at "
-                            f"{frame.index[~np.isfinite(v)][0]}")
+            raise DataError(
+                f"{what}: {col} has missing or non-finite values at "
+                f"{frame.index[~np.isfinite(v)][0]}"
+            )
     for col in ("ci_g_per_kwh", "ghi_w_per_m2", "p_fix_kw", "dhw_draw_l"):
         v = frame[col].to_numpy()
         if (v < 0).any():  # NaN compares False: dhw may be NaN where the source has no data
@@ -128,8 +134,9 @@ def _parse_ev(fh: IO[bytes] | IO[str]) -> tuple[EvSession, ...]:
     """Parse and validate ``ev_sessions.csv`` content."""
     what = EV_FILE
     try:
-        raw = pd.read_csv(fh, dtype={"arrival_utc": str, "departure_utc": str,
-                                     "source_session_id": str})
+        raw = pd.read_csv(
+            fh, dtype={"arrival_utc": str, "departure_utc": str, "source_session_id": str}
+        )
     except (ValueError, pd.errors.ParserError) as exc:
         raise DataError(f"{what}: cannot parse CSV ({exc})") from exc
     expected = ["arrival_utc", "departure_utc", "trip_kwh", "source_session_id"]
@@ -149,11 +156,15 @@ def _parse_ev(fh: IO[bytes] | IO[str]) -> tuple[EvSession, ...]:
     )
     for i, s in enumerate(sessions):
         if not s.arrival_utc < s.departure_utc:
-            raise DataError(f"{what}: row {i + 1}: arrival {s.arrival_utc} not before "
-                            f"departure {s.departure_utc}")
+            raise DataError(
+                f"{what}: row {i + 1}: arrival {s.arrival_utc} not before "
+                f"departure {s.departure_utc}"
+            )
         if i and not sessions[i - 1].departure_utc <= s.arrival_utc:
-            raise DataError(f"{what}: row {i + 1}: arrival {s.arrival_utc} before the previous "
-                            f"departure {sessions[i - 1].departure_utc} (unsorted or overlapping)")
+            raise DataError(
+                f"{what}: row {i + 1}: arrival {s.arrival_utc} before the previous "
+                f"departure {sessions[i - 1].departure_utc} (unsorted or overlapping)"
+            )
     return sessions
 
 
@@ -178,20 +189,29 @@ def _as_utc(t: datetime, name: str) -> datetime:
     return t.astimezone(UTC)
 
 
-def _range(start: datetime | None, end: datetime | None, lo: datetime, hi: datetime,
-           what: str) -> tuple[datetime, datetime]:
+def _range(
+    start: datetime | None,
+    end: datetime | None,
+    lo: datetime,
+    hi: datetime,
+    what: str,
+    *,
+    partial_ok: bool = False,
+) -> tuple[datetime, datetime]:
     s = lo if start is None else _as_utc(start, "start_utc")
     e = hi if end is None else _as_utc(end, "end_utc")
     if not s < e:
         raise DataError(f"empty or reversed range: start {s.isoformat()} ≥ end {e.isoformat()}")
-    if s < lo or e > hi:
-        raise DataError(f"requested [{s.isoformat()}, {e.isoformat()}) is outside the shipped "
-                        f"{what} [{lo.isoformat()}, {hi.isoformat()})")
+    outside = (e <= lo or s >= hi) if partial_ok else (s < lo or e > hi)
+    if outside:
+        raise DataError(
+            f"requested [{s.isoformat()}, {e.isoformat()}) is outside the shipped "
+            f"{what} [{lo.isoformat()}, {hi.isoformat()})"
+        )
     return s, e
 
 
-def load_inputs(start_utc: datetime | None = None,
-                end_utc: datetime | None = None) -> pd.DataFrame:
+def load_inputs(start_utc: datetime | None = None, end_utc: datetime | None = None) -> pd.DataFrame:
     """15-min reference inputs for the intervals whose start lies in ``[start_utc, end_utc)``.
 
     Defaults are the whole shipped range (:data:`DATA_START_UTC` … :data:`DATA_END_UTC`).
@@ -205,23 +225,32 @@ def load_inputs(start_utc: datetime | None = None,
     s, e = _range(start_utc, end_utc, DATA_START_UTC, DATA_END_UTC, "reference inputs")
     table = _inputs_table()
     idx = table.index
-    out = table.iloc[idx.searchsorted(s, side="left"):idx.searchsorted(e, side="left")].copy()
+    out = table.iloc[idx.searchsorted(s, side="left") : idx.searchsorted(e, side="left")].copy()
     if len(out) == 0:
         raise DataError(f"no 15-min interval starts in [{s.isoformat()}, {e.isoformat()})")
     return out
 
 
-def load_ev_sessions(start_utc: datetime | None = None,
-                     end_utc: datetime | None = None) -> list[EvSession]:
+def load_ev_sessions(
+    start_utc: datetime | None = None, end_utc: datetime | None = None
+) -> list[EvSession]:
     """EV connection windows overlapping ``[start_utc, end_utc)``, sorted by arrival.
 
     Defaults are the simulated EV calendar (:data:`EV_CALENDAR_START_UTC` …
-    :data:`EV_CALENDAR_END_UTC`), which contains the input range. Sessions are returned whole
-    (not clipped). Raises :class:`~prosumer_daemon.errors.DataError` for naive timestamps, an
-    empty or reversed range, or a range outside the EV calendar.
+    :data:`EV_CALENDAR_END_UTC`), which contains the input range; there are no sessions outside
+    it. Sessions are returned whole (not clipped). A range that reaches past the calendar is
+    allowed (e.g. a look-back before the first input interval); raises
+    :class:`~prosumer_daemon.errors.DataError` for naive timestamps, an empty or reversed range,
+    or a range that does not overlap the EV calendar at all.
     """
-    s, e = _range(start_utc, end_utc, EV_CALENDAR_START_UTC, EV_CALENDAR_END_UTC,
-                  "EV calendar")
+    s, e = _range(
+        start_utc,
+        end_utc,
+        EV_CALENDAR_START_UTC,
+        EV_CALENDAR_END_UTC,
+        "EV calendar",
+        partial_ok=True,
+    )
     return [x for x in _ev_table() if x.arrival_utc < e and x.departure_utc > s]
 
 

@@ -1,0 +1,64 @@
+"""Composition root: the only module of ``prosumer_daemon`` that may import ``adapters``.
+
+It wires configuration, data sources and controllers together for the CLI commands.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from prosumer_daemon.config import load_site_config
+from prosumer_daemon.control.baseline import RuleBasedController
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan
+from prosumer_daemon.optimization.mpc import MpcController
+from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
+
+
+def load_site(path: str | Path) -> SiteParams:
+    return load_site_config(path)
+
+
+def build_controller(site: SiteParams, name: str = "mpc", mode: str | None = None):
+    if name == "mpc":
+        return MpcController(site, mode=mode)
+    if name == "baseline":
+        return RuleBasedController(site)
+    raise ValueError(f"unknown controller {name!r} (mpc, baseline)")
+
+
+def plan_from_scenario(config: str | Path, t0_utc: datetime, *, mode: str | None = None,
+                       t_room_c: float | None = None, t_dhw_c: float = 50.0,
+                       soc_bat_pct: float = 50.0, soc_ev_pct: float = 50.0) -> Plan:
+    """One MPC step at ``t0_utc`` on the shipped scenario with perfect forecasts."""
+    site = load_site(config)
+    fc = reference_forecasts(site, t0_utc)
+    st = default_state(site, fc, t_room_c=t_room_c, t_dhw_c=t_dhw_c, soc_bat_pct=soc_bat_pct,
+                       soc_ev_pct=soc_ev_pct)
+    return build_controller(site, "mpc", mode).make_step(st, fc)
+
+
+def plan_summary(plan: Plan) -> str:
+    """A short human summary of a plan."""
+    r, sp = plan.report, plan.setpoints
+    dt = plan.dt_h
+    imp = float(np.sum(plan.p_gtb_kw * dt))
+    exp = float(-np.sum(plan.p_btg_kw * dt))
+    pen = sum(r.penalties_g.values()) + r.ev_departure_penalty_g
+    gap = "" if r.mip_gap is None else f", gap {r.mip_gap:.2%}"
+    lines = [
+        f"plan from {plan.t0_utc.isoformat()} over {float(dt.sum()):g} h in {plan.n} steps: "
+        f"{r.status} ({r.solver}, {r.wall_s:.3f} s wall, {r.solver_s:.3f} s solver{gap})",
+        f"  emissions {r.emissions_kg:.3f} kg CO2-eq; import {imp:.2f} kWh, export {exp:.2f} kWh;"
+        f" penalties {pen:.1f} g",
+        "  first step: SH " + ", ".join(f"{k} {v:.2f} kW" for k, v in sp.phi_sh_kw.items())
+        + f" (thermal; {sp.p_sh_kw:.2f} kW el.), DHW {'on' if sp.dhw_on else 'off'}, "
+        f"battery {sp.p_bat_kw:+.2f} kW, EV {sp.p_ev_kw:+.2f} kW"
+        + ("" if sp.p_pv_limit_kw is None else f", PV limit {sp.p_pv_limit_kw:.2f} kW"),
+        f"  end of horizon: tank {plan.t_dhw_c[-1]:.1f} °C, battery {plan.soc_bat_pct[-1]:.1f} %,"
+        f" EV {plan.soc_ev_pct[-1]:.1f} %",
+    ]
+    return "\n".join(lines)

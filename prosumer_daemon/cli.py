@@ -1,0 +1,105 @@
+"""The ``prosumer-daemon`` command line (typer). Thin: parses arguments, calls the composition root
+or pure functions, prints. Commands: check-config, plan, bench."""
+
+from __future__ import annotations
+
+import json
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+
+import typer
+
+from prosumer_daemon.errors import ProsumerError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Emission-aware, flexible prosumer: supervisory MPC for buildings.")
+
+
+def parse_utc(text: str, field: str = "--at") -> datetime:
+    """An ISO time with offset (or Z) → aware UTC datetime; a clear error otherwise."""
+    try:
+        t = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except ValueError as err:
+        raise typer.BadParameter(f"{field}: {text!r} is not an ISO 8601 time") from err
+    if t.tzinfo is None:
+        raise typer.BadParameter(f"{field}: {text!r} has no UTC offset (add Z or +01:00)")
+    return t.astimezone(UTC)
+
+
+def _fail(err: Exception) -> None:
+    typer.echo(f"error: {err}", err=True)
+    raise typer.Exit(code=2)
+
+
+@app.command("check-config")
+def check_config(file: Path = typer.Argument(..., help="site YAML to validate")) -> None:
+    """Validate a site configuration file and print every problem found."""
+    from prosumer_daemon.config import check_config_main
+
+    raise typer.Exit(code=check_config_main(file))
+
+
+@app.command()
+def plan(
+    config: Path = typer.Option(Path("config/site.example.yaml"), help="site YAML"),
+    at: str = typer.Option("2021-11-15T12:00:00Z", help="start of the plan (ISO, with offset)"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the plan as JSON here"),
+    mode: str | None = typer.Option(None, help="milp (HiGHS) or relaxed (Clarabel)"),
+    t_room: float | None = typer.Option(None, help="initial room temperature °C (all rooms)"),
+    t_dhw: float = typer.Option(50.0, help="initial tank temperature °C"),
+    soc_bat: float = typer.Option(50.0, help="initial battery SOC %"),
+    soc_ev: float = typer.Option(50.0, help="initial EV SOC %"),
+) -> None:
+    """Solve one MPC step from the shipped reference scenario (perfect forecasts)."""
+    from prosumer_daemon import app as root
+
+    t0 = parse_utc(at)
+    try:
+        result = root.plan_from_scenario(config, t0, mode=mode, t_room_c=t_room, t_dhw_c=t_dhw,
+                                         soc_bat_pct=soc_bat, soc_ev_pct=soc_ev)
+    except ProsumerError as err:
+        _fail(err)
+    typer.echo(root.plan_summary(result))
+    if json_out is not None:
+        json_out.write_text(json.dumps(result.to_json_dict(), indent=1, allow_nan=False) + "\n")
+        typer.echo(f"wrote {json_out}")
+
+
+@app.command()
+def bench(
+    config: Path = typer.Option(Path("config/site.example.yaml"), help="site YAML"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the figures as JSON here"),
+    runs: int = typer.Option(5, min=1, help="timed re-solves per case after one warm-up"),
+    at: str = typer.Option("2021-11-15T00:00:00Z", help="first start time"),
+) -> None:
+    """Benchmark MPC re-solves (3/10/30 rooms, inequidistant/uniform grid, binaries)."""
+    from prosumer_daemon import app as root
+    from prosumer_daemon.bench import run_benchmark
+
+    try:
+        site = root.load_site(config)
+    except ProsumerError as err:
+        _fail(err)
+
+    def show(c: dict) -> None:
+        gap = "" if c["max_mip_gap"] is None else f"  max gap {c['max_mip_gap']:.2%}"
+        typer.echo(f"{c['name']:<48} median {c['median_s']:.3f} s  min {c['min_s']:.3f}  "
+                   f"max {c['max_s']:.3f}  update {c['update_s']:.3f}  solver {c['solver_s']:.3f}"
+                   f"  build {c['build_s']:.3f}  ({c['n_binaries']} binaries){gap}")
+
+    result = run_benchmark(site, parse_utc(at), runs=runs, progress=show)
+    if json_out is not None:
+        json_out.write_text(json.dumps(result, indent=1) + "\n")
+        typer.echo(f"wrote {json_out}")
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

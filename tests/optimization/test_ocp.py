@@ -1,0 +1,275 @@
+"""The OCP: DPP, balance, binaries, EV targets, robustness, oracles and a hand-worked case."""
+
+from dataclasses import replace
+from datetime import datetime, timedelta
+
+import numpy as np
+import pytest
+from factories import ALL_DAYS, T0, UTC, forecasts, site, state
+
+from prosumer_daemon.domain.params import BandRule, BandSchedule, GridSpec
+from prosumer_daemon.errors import InputError, SolveError, SolverTimeout
+from prosumer_daemon.optimization.mpc import MpcController
+from prosumer_daemon.optimization.problem import OcpProblem
+
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def milp():
+    return MpcController(site(), mode="milp")
+
+
+@pytest.fixture(scope="module")
+def relaxed():
+    return MpcController(site(), mode="relaxed")
+
+
+def evening_forecasts(**kw):
+    t0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
+    conn = np.r_[np.ones(56), np.zeros(40)]  # plugged in until 07:00 UTC next day
+    tgt = np.full(97, np.nan)
+    tgt[56] = 80.0
+    draws = np.tile([0.0, 0.0, 15.0, 0.0], 24)
+    return forecasts(t0, connected=conn, targets=tgt, draws=draws, **kw)
+
+
+@pytest.mark.parametrize("mode", ["milp", "relaxed"])
+@pytest.mark.parametrize("steps", [None, (15,) * 96])
+def test_problem_is_dpp(mode, steps):
+    s = site() if steps is None else site(steps=steps)
+    from prosumer_daemon.optimization.mpc import grid_for
+    ocp = OcpProblem(s, grid_for(s), mode)
+    assert ocp.is_dpp()
+    if mode == "relaxed":
+        assert ocp.n_binaries == 0
+    else:  # DHW, battery, EV, grid binaries on the first 4 steps by default
+        assert ocp.n_binaries == 16
+
+
+def check_balance_and_limits(plan, s):
+    assets = (plan.p_sh_kw + plan.p_dhw_kw + plan.p_bat_ch_kw + plan.p_bat_ds_kw + plan.p_ev_ch_kw
+              + plan.p_ev_ds_kw + plan.p_pv_kw + plan.p_fix_kw)
+    np.testing.assert_allclose(plan.p_gtb_kw + plan.p_btg_kw, assets, atol=1e-5)
+    assert np.all(plan.p_gtb_kw >= -TOL) and np.all(plan.p_btg_kw <= TOL)
+    assert np.all(plan.p_pv_kw <= TOL) and np.all(plan.p_pv_kw >= plan.p_pv_forecast_kw - TOL)
+    assert np.all(plan.p_bat_ch_kw >= -TOL) and np.all(plan.p_bat_ch_kw <= s.battery.p_ch_max_kw
+                                                       + TOL)
+    assert np.all(plan.p_bat_ds_kw <= TOL) and np.all(plan.p_bat_ds_kw >= -s.battery.p_ds_max_kw
+                                                      - TOL)
+    assert np.all(plan.p_ev_ch_kw <= s.ev.p_ch_max_kw * plan.ev_connected + TOL)
+    assert np.all(plan.p_ev_ds_kw >= -s.ev.p_ds_max_kw * plan.ev_connected - TOL)
+    assert np.all(plan.p_sh_kw >= -TOL) and np.all(plan.p_sh_kw <= s.space_heating.p_max_kw + TOL)
+    for phi in plan.phi_sh_kw.values():
+        assert np.all(phi >= -TOL)
+    assert np.all(plan.soc_bat_pct[1:] <= 100 + 1e-5) and np.all(plan.soc_ev_pct[1:] <= 100 + 1e-5)
+    assert np.all((plan.z_dhw >= -TOL) & (plan.z_dhw <= 1 + TOL))
+
+
+@pytest.mark.parametrize("fixture", ["milp", "relaxed"])
+def test_energy_balance_with_paper_signs(fixture, request):
+    ctl = request.getfixturevalue(fixture)
+    s = ctl.site
+    plan = ctl.make_step(state(s, soc_ev=30, ev_connected=True), evening_forecasts())
+    check_balance_and_limits(plan, s)
+    assert plan.report.status in ("optimal", "optimal_inaccurate")
+    # with PV forecast zero at night the export is only battery/EV discharge
+    assert plan.p_flex_kw == pytest.approx(plan.p_gtb_kw + plan.p_btg_kw - plan.p_fix_kw)
+
+
+def test_dhw_binary_steps_are_zero_or_pmax(milp):
+    s = milp.site
+    plan = milp.make_step(state(s, t_dhw=46.0), evening_forecasts())
+    n_bin = milp.ocp.dhw.n_bin
+    assert n_bin == 4
+    p = plan.p_dhw_kw[:n_bin]
+    assert np.all(np.isclose(p, 0.0, atol=1e-6) | np.isclose(p, s.dhw.p_max_kw, atol=1e-6))
+
+
+def test_all_binaries_every_step():
+    s = site(dhw_binary_steps=None, battery_binary_steps=None, ev_binary_steps=None,
+             grid_binary_steps=None, time_limit_s=20.0, mip_rel_gap=0.05)
+    ctl = MpcController(s)
+    plan = ctl.make_step(state(s, soc_ev=30, ev_connected=True), evening_forecasts())
+    assert ctl.ocp.n_binaries == 4 * 33
+    z = plan.z_dhw
+    assert np.all(np.isclose(z, 0, atol=1e-6) | np.isclose(z, 1, atol=1e-6))
+    for ch, ds in ((plan.p_bat_ch_kw, plan.p_bat_ds_kw), (plan.p_ev_ch_kw, plan.p_ev_ds_kw),
+                   (plan.p_gtb_kw, plan.p_btg_kw)):
+        assert np.all(np.minimum(np.abs(ch), np.abs(ds)) <= 1e-6)
+
+
+def test_no_simultaneous_charge_discharge_where_binaries_on(milp):
+    s = milp.site
+    # a sunny noon with PV surplus: the relaxation would like to burn surplus in round trips
+    fc = forecasts(T0, ghi=600.0, ci=np.r_[np.full(16, 20.0), np.full(80, 250.0)])
+    plan = milp.make_step(state(s, soc_bat=60, soc_ev=50, ev_connected=True),
+                          replace_connected(fc, np.ones(96)))
+    n = 4
+    for ch, ds in ((plan.p_bat_ch_kw, plan.p_bat_ds_kw), (plan.p_ev_ch_kw, plan.p_ev_ds_kw),
+                   (plan.p_gtb_kw, plan.p_btg_kw)):
+        assert np.all(np.minimum(np.abs(ch[:n]), np.abs(ds[:n])) <= 1e-6)
+
+
+def replace_connected(fc, conn):
+    return replace(fc, ev_connected=np.asarray(conn, float))
+
+
+def test_ev_departure_target_met_when_reachable(milp):
+    s = milp.site
+    # 14 h plugged in, 30 % → 80 % needs 25 kWh / 0.92: easily reachable
+    plan = milp.make_step(state(s, soc_ev=30, ev_connected=True), evening_forecasts())
+    k = int(np.flatnonzero(np.isfinite(plan.ev_target_soc_pct))[0])
+    assert plan.soc_ev_pct[k] >= 80.0 - 1e-4
+    assert plan.report.ev_departure_penalty_g == pytest.approx(0.0, abs=1e-3)
+    assert np.all(plan.p_ev_ch_kw[k:] == pytest.approx(0.0, abs=1e-6))
+
+
+def test_unreachable_ev_target_still_gives_a_plan(milp):
+    s = milp.site
+    t0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
+    conn = np.r_[np.ones(4), np.zeros(92)]  # leaves in one hour at 5 %
+    tgt = np.full(97, np.nan)
+    tgt[4] = 80.0
+    plan = milp.make_step(state(s, soc_ev=5, ev_connected=True),
+                          forecasts(t0, connected=conn, targets=tgt))
+    # charges flat out for the hour it has: +7 kW · 1 h · 0.92 / 50 kWh = +12.88 %
+    assert plan.soc_ev_pct[4] == pytest.approx(5 + 12.88, abs=1e-3)
+    assert plan.report.ev_departure_penalty_g > 0
+
+
+@pytest.mark.parametrize("fixture", ["milp", "relaxed"])
+def test_room_4k_below_band_still_plans(fixture, request):
+    ctl = request.getfixturevalue(fixture)
+    s = ctl.site
+    t0 = datetime(2021, 11, 15, 22, 0, tzinfo=UTC)  # night band 22–23 °C
+    plan = ctl.make_step(state(s, t_room=18.0), forecasts(t0))
+    check_balance_and_limits(plan, s)
+    # heats flat out at first and recovers the band
+    assert plan.p_sh_kw[0] == pytest.approx(s.space_heating.p_max_kw, abs=1e-4)
+    assert plan.report.penalties_g["eps_sh_lo"] > 0
+
+
+def test_heating_moves_into_low_carbon_window(relaxed):
+    """Oracle: with a cheap window 10–14 UTC the SH energy shifts into it (daytime band 21–25)."""
+    s = relaxed.site
+    t0 = datetime(2021, 11, 15, 6, 0, tzinfo=UTC)
+    hours = np.array([(t0 + timedelta(minutes=15 * i)).hour for i in range(96)])
+    window = (hours >= 10) & (hours < 14)
+    flat = forecasts(t0, ci=np.full(96, 200.0), ghi=0.0)
+    dip = forecasts(t0, ci=np.where(window, 20.0, 200.0), ghi=0.0)
+    st = state(s, t_room=21.6, soc_bat=10.0)
+    # keep the battery out of it so the room is the only store
+    ctl = MpcController(replace(s, battery=replace(s.battery, p_ch_max_kw=1e-6, p_ds_max_kw=1e-6)),
+                        mode="relaxed")
+
+    def window_share(fc):
+        plan = ctl.make_step(st, fc)
+        starts = np.array([(t - t0).total_seconds() / 3600 for t in plan.starts_utc])
+        e = plan.p_sh_kw * plan.dt_h
+        in_w = (starts >= 4) & (starts < 8)
+        return e[in_w].sum() / e.sum(), plan
+
+    share_flat, _ = window_share(flat)
+    share_dip, plan = window_share(dip)
+    assert share_dip > share_flat + 0.3
+    # and the rooms come out of the window warmer than they went in (pre-heating)
+    k_end = int(np.flatnonzero(np.isclose(np.cumsum(plan.dt_h), 8.0))[0]) + 1
+    assert plan.t_room_c["272"][k_end] > 22.0
+
+
+def test_hand_worked_three_step_case():
+    """One lossy room, three 15-min steps, carbon [300, 100, 300] g/kWh, band ≥ 21 °C.
+
+    Hand solution: hold 21 °C in step 0 (φ = (21 − 0.99·21)/0.1 = 2.1 kW), pre-heat in the cheap
+    step 1 so that step 2 needs no heat (T2 = 21/0.99 → φ1 = (21/0.99 − 20.79)/0.1 = 4.2121…),
+    φ2 = 0. Emissions (COP 4, 0.2 kW base load): 0.25·(300·0.725 + 100·(φ1/4 + 0.2) + 300·0.2) g.
+    """
+    band = BandSchedule(21.0, 30.0)
+    s = site(steps=(15, 15, 15))
+    rm = replace(s.rooms[0], a=0.99, b_k_per_kw=0.1, e_amb=0.0, e_irr_k_per_w_m2=0.0, c_k=0.0,
+                 band=band)
+    s = replace(
+        s, rooms=(rm,),
+        dhw=replace(s.dhw, a=1.0, c_k=0.0, band=BandSchedule(0.0, 100.0)),
+        battery=replace(s.battery, p_ch_max_kw=0.0, p_ds_max_kw=0.0),
+        horizon=GridSpec((15, 15, 15)),
+    )
+    fc = forecasts(T0, n=3, ci=[300.0, 100.0, 300.0], t_amb=0.0, ghi=0.0, p_fix=0.2)
+    st = state(s, t_room=21.0, t_dhw=50.0, soc_bat=10.0)
+    phi1 = (21 / 0.99 - 0.99 * 21) / 0.1
+    expected_g = 0.25 * (300 * (2.1 / 4 + 0.2) + 100 * (phi1 / 4 + 0.2) + 300 * 0.2)
+    # w2 = 1e5: the first PWL segment costs 0.125·w2·Δτ = 3125 g/K, far above heating's marginal
+    # 187.5 g/K, so the MILP holds the band exactly. The exact quadratic near zero lets the
+    # relaxation dip by x = 187.5 / (2·w2·Δτ) = 3.75 mK, hence its looser tolerance.
+    s = replace(s, weights=replace(s.weights, w2=1e5),
+                solver=replace(s.solver, mip_rel_gap=1e-9))
+    for mode, tol in (("milp", 1e-6), ("relaxed", 0.05)):
+        plan = MpcController(s, mode=mode).make_step(st, fc)
+        np.testing.assert_allclose(plan.phi_sh_kw[rm.name], [2.1, phi1, 0.0], atol=tol)
+        np.testing.assert_allclose(plan.t_room_c[rm.name], [21.0, 21.0, 21 / 0.99, 21.0],
+                                   atol=tol / 10)
+        np.testing.assert_allclose(plan.p_gtb_kw, [2.1 / 4 + 0.2, phi1 / 4 + 0.2, 0.2],
+                                   atol=tol)
+        assert plan.report.emissions_kg * 1000 == pytest.approx(expected_g, rel=tol)
+        assert plan.p_dhw_kw == pytest.approx(np.zeros(3), abs=1e-7)
+        assert plan.setpoints.phi_sh_kw[rm.name] == pytest.approx(2.1, abs=tol)
+
+
+def test_inputs_are_validated(milp):
+    s = milp.site
+    with pytest.raises(InputError, match="t_room_c"):
+        milp.make_step(replace(state(s), t_room_c={"272": 22.0}), forecasts(T0))
+    with pytest.raises(InputError, match="base steps"):
+        milp.make_step(state(s), forecasts(T0, n=40))
+    with pytest.raises(InputError, match="t_dhw_c"):
+        milp.make_step(replace(state(s), t_dhw_c=float("nan")), forecasts(T0))
+    with pytest.raises(InputError, match="ci_g_per_kwh"):
+        forecasts(T0, ci=np.full(96, -1.0))
+
+
+def test_soc_outside_range_is_clamped_and_reported(milp):
+    plan = milp.make_step(state(milp.site, soc_bat=100.4), forecasts(T0))
+    assert plan.soc_bat_pct[0] == 100.0
+    assert "soc_bat_pct=100.4" in plan.report.message
+
+
+def test_time_limit_gives_incumbent_or_typed_error():
+    s = site(dhw_binary_steps=None, battery_binary_steps=None, ev_binary_steps=None,
+             grid_binary_steps=None, time_limit_s=0.001, mip_rel_gap=0.0)
+    ctl = MpcController(s)
+    try:
+        plan = ctl.make_step(state(s, soc_ev=30, ev_connected=True), evening_forecasts())
+    except SolverTimeout as err:
+        assert err.report is not None and err.report.status == "failed"
+    else:
+        assert plan.report.status == "time_limit"
+        check_balance_and_limits(plan, s)
+
+
+def test_solver_failure_is_typed(monkeypatch, milp):
+    import cvxpy as cp
+
+    def boom(*a, **k):
+        raise cp.error.SolverError("injected")
+
+    ctl = MpcController(milp.site)
+    monkeypatch.setattr(ctl.ocp.problem, "solve", boom)
+    with pytest.raises(SolveError, match="injected"):
+        ctl.make_step(state(ctl.site), forecasts(T0))
+
+
+def test_weekly_band_reaches_the_ocp(milp):
+    s = milp.site
+    # Sunday 2021-11-21 03:00 UTC = 04:00 local: Legionella band 59–60 °C
+    t0 = datetime(2021, 11, 21, 2, 0, tzinfo=UTC)
+    plan = milp.make_step(state(s, t_dhw=50.0), forecasts(t0))
+    starts = np.array([(t - t0).total_seconds() / 3600 for t in plan.starts_utc] + [24.0])
+    lo = plan.t_dhw_lo_c
+    assert np.all(lo[(starts >= 1) & (starts < 3)] == 59.0)
+    assert np.all(lo[starts >= 3.0] == 45.0)
+    # the plan heats the tank into the boost band by 04:00 local
+    k = int(np.flatnonzero(starts == 2.0)[0])
+    assert plan.t_dhw_c[k] >= 59.0 - 0.3
+    assert ALL_DAYS  # the factory's room band applies every day
+    assert BandRule
