@@ -46,7 +46,7 @@ def plan_summary(plan: Plan) -> str:
     r, sp = plan.report, plan.setpoints
     dt = plan.dt_h
     imp = float(np.sum(plan.p_gtb_kw * dt))
-    exp = float(-np.sum(plan.p_btg_kw * dt))
+    exp = float(np.sum(-plan.p_btg_kw * dt)) + 0.0
     pen = sum(r.penalties_g.values()) + r.ev_departure_penalty_g
     gap = "" if r.mip_gap is None else f", gap {r.mip_gap:.2%}"
     lines = [

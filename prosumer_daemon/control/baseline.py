@@ -74,7 +74,16 @@ class RuleBasedController:
         missing = [r.name for r in site.rooms if r.name not in state.t_room_c]
         if missing:
             raise InputError(f"state.t_room_c has no value for room(s) {missing}")
+        values = [state.t_room_c[r.name] for r in site.rooms]
+        values += [state.t_dhw_c, state.soc_bat_pct, state.soc_ev_pct]
+        if not all(np.isfinite(values)):
+            raise InputError("state has a value that is not a finite number")
+        if forecasts.dt_base_min != site.model_dt_min:
+            raise InputError(f"forecasts use a {forecasts.dt_base_min}-min step; the site models "
+                             f"need {site.model_dt_min} min")
         n = forecasts.n if self.horizon_steps is None else min(self.horizon_steps, forecasts.n)
+        if n < 1:
+            raise InputError("the rule-based controller needs at least one forecast step")
         dt_h = site.model_dt_min / 60.0
         step = timedelta(minutes=site.model_dt_min)
         t0 = forecasts.t0_utc

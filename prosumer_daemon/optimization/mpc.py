@@ -26,6 +26,30 @@ from prosumer_daemon.optimization.problem import OcpProblem
 LEASE_GRACE = timedelta(minutes=5)
 
 
+def _quiet_highs_banner() -> None:
+    """HiGHS prints a licence banner on stdout when its first instance is made; make that first
+    instance with stdout pointed at /dev/null so the CLI's output stays clean."""
+    import os
+    import sys
+
+    try:
+        import highspy
+    except ImportError:  # the MILP solve reports the missing solver itself
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+_quiet_highs_banner()
+
+
 def grid_for(site: SiteParams) -> TimeGrid:
     return TimeGrid(site.horizon.step_minutes, base_min=site.model_dt_min)
 

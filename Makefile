@@ -1,0 +1,30 @@
+# Set-up and everyday commands. `make run` and `make test` create .venv on first use.
+VENV ?= .venv
+PYTHON ?= python3
+BIN := $(VENV)/bin
+
+.PHONY: run test lint bench clean
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[test]'
+	touch $@
+
+## run the main job on embedded defaults: one MPC step on the shipped reference scenario
+run: $(BIN)/.installed
+	$(BIN)/prosumer-daemon plan --config config/site.example.yaml --at 2021-11-15T12:00:00Z --json plan.json
+
+## run the test suite (the command CI runs)
+test: $(BIN)/.installed
+	$(BIN)/pytest
+
+lint: $(BIN)/.installed
+	$(BIN)/ruff check .
+	$(BIN)/python tools/check_imports.py
+
+bench: $(BIN)/.installed
+	$(BIN)/python benchmarks/bench_mpc.py --json bench.json
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
