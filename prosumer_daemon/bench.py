@@ -86,7 +86,8 @@ def run_benchmark(site: SiteParams, t0: datetime, runs: int = 5, cases=CASES,
             progress(out[-1])
     return {
         "machine": {"platform": platform.platform(), "python": platform.python_version(),
-                    "cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+                    "cpus": os.cpu_count(),
+                    "processor": platform.processor() or platform.machine()},
         "t0": t0.isoformat().replace("+00:00", "Z"),
         "time_limit_s": site.solver.time_limit_s,
         "cases": out,

@@ -2,6 +2,7 @@
 
 import json
 from datetime import UTC, datetime
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -29,7 +30,7 @@ def test_plan_writes_the_documented_json(tmp_path):
     assert len(steps) == 33 and sum(s["dt_h"] for s in steps) == pytest.approx(24.0)
     assert steps[0]["start"] == "2021-11-15T12:00:00Z"
     for s in steps:
-        assert STEP_KEYS <= set(s)
+        assert set(s) >= STEP_KEYS
         assert set(s["t_room_c"]) == {"272", "273", "274"}
         net = (s["p_sh_kw"] + s["p_dhw_kw"] + s["p_bat_ch_kw"] + s["p_bat_ds_kw"]
                + s["p_ev_ch_kw"] + s["p_ev_ds_kw"] + s["p_pv_kw"] + s["p_fix_kw"])
@@ -56,7 +57,8 @@ def test_check_config_ok_and_failing(tmp_path):
     res = runner.invoke(app, ["check-config", EXAMPLE])
     assert res.exit_code == 0 and "OK" in res.output
     bad = tmp_path / "bad.yaml"
-    bad.write_text(open(EXAMPLE).read().replace("p_ch_max_kw: 5", "p_ch_max_kw: -5", 1))
+    text = Path(EXAMPLE).read_text()
+    bad.write_text(text.replace("p_ch_max_kw: 5", "p_ch_max_kw: -5", 1))
     res = runner.invoke(app, ["check-config", str(bad)])
     assert res.exit_code == 1
     assert "battery.p_ch_max_kw" in res.output and "-5" in res.output

@@ -28,8 +28,8 @@ def cases(draw):
     rooms = {r.name: draw(st.floats(10.0, 30.0)) for r in s.rooms}
     plugged = draw(st.booleans())
     stt = PlantState(t_room_c=rooms, t_dhw_c=draw(st.floats(30.0, 70.0)),
-                     soc_bat_pct=draw(st.floats(0.0, 100.0)), soc_ev_pct=draw(st.floats(0.0, 100.0)),
-                     ev_connected=plugged)
+                     soc_bat_pct=draw(st.floats(0.0, 100.0)),
+                     soc_ev_pct=draw(st.floats(0.0, 100.0)), ev_connected=plugged)
     hour = draw(st.integers(0, 23))
     t0 = datetime(2021, 11, 15, tzinfo=UTC) + timedelta(hours=hour, minutes=15 * draw(
         st.integers(0, 3)))
