@@ -273,3 +273,47 @@ def test_weekly_band_reaches_the_ocp(milp):
     assert plan.t_dhw_c[k] >= 59.0 - 0.3
     assert ALL_DAYS  # the factory's room band applies every day
     assert BandRule
+
+
+def test_plan_on_coarse_grid_equals_base_step_simulation(relaxed):
+    """Resampling inside the OCP: simulating the base-step models with each grid step's inputs
+    held over its 15-min sub-steps reproduces the planned states at every boundary."""
+    from prosumer_daemon.models.assets import room_step, soc_step, tank_step
+
+    s = relaxed.site
+    fc = evening_forecasts()
+    plan = relaxed.make_step(state(s, soc_ev=30, ev_connected=True, t_dhw=48.0), fc)
+    m = [int(round(dt * 4)) for dt in plan.dt_h]
+    assert sorted(set(m)) == [1, 2, 4]
+    t_room = {r.name: plan.t_room_c[r.name][0] for r in s.rooms}
+    t_dhw, soc_b, soc_e = plan.t_dhw_c[0], plan.soc_bat_pct[0], plan.soc_ev_pct[0]
+    j = 0
+    for k, mk in enumerate(m):
+        for _ in range(mk):
+            for r in s.rooms:
+                t_room[r.name] = room_step(r, t_room[r.name], plan.phi_sh_kw[r.name][k],
+                                           fc.t_amb_c[j], fc.ghi_w_per_m2[j])
+            t_dhw = tank_step(s.dhw, t_dhw, plan.z_dhw[k], fc.dhw_draw_l[j], fc.t_amb_c[j])
+            soc_b = soc_step(s.battery, 0.25, soc_b, plan.p_bat_ch_kw[k], plan.p_bat_ds_kw[k])
+            soc_e = soc_step(s.ev, 0.25, soc_e, plan.p_ev_ch_kw[k], plan.p_ev_ds_kw[k],
+                             fc.ev_drive_kwh[j])
+            j += 1
+        for r in s.rooms:
+            assert t_room[r.name] == pytest.approx(plan.t_room_c[r.name][k + 1], abs=1e-6)
+        assert t_dhw == pytest.approx(plan.t_dhw_c[k + 1], abs=1e-6)
+        assert soc_b == pytest.approx(plan.soc_bat_pct[k + 1], abs=1e-6)
+        assert soc_e == pytest.approx(plan.soc_ev_pct[k + 1], abs=1e-6)
+
+
+def test_pv_curtailment_variable_when_configured():
+    s = site()
+    s = replace(s, pv=replace(s.pv, curtailment=True))
+    ctl = MpcController(s)
+    fc = forecasts(T0, ghi=700.0, p_fix=0.1)
+    plan = ctl.make_step(state(s, soc_bat=100.0, soc_ev=100.0), fc)
+    check_balance_and_limits(plan, s)
+    assert np.all(plan.p_pv_kw >= plan.p_pv_forecast_kw - 1e-6)
+    # export is free in the base objective, so nothing is curtailed and no limit is written
+    if np.all(plan.p_pv_kw <= plan.p_pv_forecast_kw + 1e-6):
+        assert plan.setpoints.p_pv_limit_kw is None
+    assert ctl.ocp.p_pv is not ctl.ocp.p_pv_hat
