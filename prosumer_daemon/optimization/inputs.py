@@ -35,7 +35,7 @@ class OcpInputs:
     t_dhw_hi_c: np.ndarray
     soc_bat0_pct: float
     soc_ev0_pct: float
-    ev_avail: np.ndarray  # (N,) fraction of the step plugged in
+    ev_avail: np.ndarray  # (N,) fraction of the step plugged in (measured plug state wins at t0)
     ev_drive_pct: np.ndarray  # (N,)
     ev_target_pct: np.ndarray  # (N+1,), NaN where none
     ci_g_per_kwh: np.ndarray  # (N,)
@@ -86,7 +86,15 @@ def prepare_inputs(site: SiteParams, grid: TimeGrid, state: PlantState,
     w_dhw = resample(site.dhw.a, dhw_disturbance_k(site.dhw, fc.dhw_draw_l[:nb], t_amb), grid).w
     # EV: availability fraction, drive energy in % and departure targets moved to the grid boundary
     # that closes the step holding the base boundary (fractional availability stays consistent)
-    avail = np.clip(grid.mean_over_steps(fc.ev_connected[:nb]), 0.0, 1.0)
+    conn = np.clip(np.asarray(fc.ev_connected[:nb], float), 0.0, 1.0)
+    if not state.ev_connected and conn[0] > 0:
+        # measured unplugged: the forecast window holding t0 did not happen (or ended early)
+        run = int(np.argmax(conn <= 0)) if np.any(conn <= 0) else nb
+        conn = conn.copy()
+        conn[:run] = 0.0
+    # measured plugged in while the forecast says away: the departure is unknown, so the plan
+    # stays conservative and does not count on the EV (it cannot promise a target it cannot see)
+    avail = grid.mean_over_steps(conn)
     drive_pct = grid.sum_over_steps(fc.ev_drive_kwh[:nb]) * 100.0 / site.ev.capacity_kwh
     target = np.full(grid.n + 1, np.nan)
     off = grid.base_offsets

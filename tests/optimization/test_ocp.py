@@ -317,3 +317,11 @@ def test_pv_curtailment_variable_when_configured():
     if np.all(plan.p_pv_kw <= plan.p_pv_forecast_kw + 1e-6):
         assert plan.setpoints.p_pv_limit_kw is None
     assert ctl.ocp.p_pv is not ctl.ocp.p_pv_hat
+
+
+def test_measured_unplugged_ev_overrides_the_forecast_window(milp):
+    s = milp.site
+    fc = evening_forecasts()  # forecast: plugged in for the first 14 h
+    plan = milp.make_step(state(s, soc_ev=30, ev_connected=False), fc)
+    assert np.all(plan.ev_connected[:10] == 0.0)
+    assert np.all(plan.p_ev_ch_kw == pytest.approx(0.0, abs=1e-7))
