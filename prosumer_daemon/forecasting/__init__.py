@@ -1,0 +1,6 @@
+"""Forecasters for the cycle's *forecast* phase (DESIGN §1): pure numpy/pandas, no IO.
+
+Each forecaster takes what was observed before the cycle's ``t0`` (a 15-min UTC series) and
+returns ``n`` base-step values from ``t0``; the weather and carbon emulators take the truth of the
+virtual experiment instead (see their modules).
+"""
