@@ -62,3 +62,56 @@ def plan_summary(plan: Plan) -> str:
         f" EV {plan.soc_ev_pct[-1]:.1f} %",
     ]
     return "\n".join(lines)
+
+
+def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict:
+    """Fit room/tank models from a history table with a user mapping; returns the YAML document
+    (site-config ``model`` blocks plus each fit's k-step RMSE)."""
+    import pandas as pd
+    import yaml
+
+    from prosumer_daemon.errors import ConfigError, DataError
+    from prosumer_daemon.identification.mapping import parse_mapping, roles
+    from prosumer_daemon.identification.thermal import identify_room, identify_tank
+
+    try:
+        raw = yaml.safe_load(Path(mapping_yaml).read_text())
+    except (OSError, yaml.YAMLError) as err:
+        raise ConfigError(f"{mapping_yaml}: {err}") from err
+    m = parse_mapping(raw, str(mapping_yaml))
+    try:
+        df = pd.read_csv(history_csv, sep=m.separator, comment="#")
+    except (OSError, ValueError) as err:
+        raise DataError(f"{history_csv}: cannot read: {err}") from err
+    if m.time_column not in df.columns:
+        raise DataError(f"{history_csv}: no time column {m.time_column!r} "
+                        f"(columns: {', '.join(map(str, df.columns))})")
+    try:
+        df.index = pd.DatetimeIndex(pd.to_datetime(df.pop(m.time_column), utc=True))
+    except (ValueError, TypeError) as err:
+        raise DataError(f"{history_csv}: column {m.time_column!r} is not a time: {err}") from err
+    for col, factor in m.scale.items():
+        if col not in df.columns:
+            raise DataError(f"{history_csv}: scale names unknown column {col!r}")
+        df[col] = df[col] * factor
+    fit_kw = {"k_steps": m.k_steps, "delta": m.huber_delta}
+
+    def fit_doc(fit) -> dict:
+        return {"k_steps": fit.k_steps, "rmse_k_step_k": round(fit.rmse_k_step, 4),
+                "rmse_mean_1_to_k_k": round(fit.rmse_mean_1_to_k, 4),
+                "rmse_1_step_k": round(fit.rmse_1_step, 4), "windows": fit.n_windows,
+                "success": bool(fit.success)}
+
+    out: dict = {"source": str(history_csv), "rooms": []}
+    try:
+        for name, cols in m.rooms.items():
+            coeffs, fit = identify_room(df, roles(cols), name, step_min=m.step_min, **fit_kw)
+            model = {k: float(v) for k, v in coeffs.items() if k != "name"}
+            out["rooms"].append({"name": name, "model": model, "fit": fit_doc(fit)})
+        if m.tank is not None:
+            coeffs, fit = identify_tank(df, roles(m.tank), step_min=m.step_min, **fit_kw)
+            out["tank"] = {"model": {k: float(v) for k, v in coeffs.items()},
+                           "fit": fit_doc(fit)}
+    except (KeyError, ValueError) as err:
+        raise DataError(f"{history_csv}: {err}") from err
+    return out

@@ -1,5 +1,5 @@
 """The ``prosumer-daemon`` command line (typer). Thin: parses arguments, calls the composition root
-or pure functions, prints. Commands: check-config, plan, bench."""
+or pure functions, prints. Commands: check-config, plan, bench, identify, simulate."""
 
 from __future__ import annotations
 
@@ -92,6 +92,35 @@ def bench(
     if json_out is not None:
         json_out.write_text(json.dumps(result, indent=1) + "\n")
         typer.echo(f"wrote {json_out}")
+
+
+@app.command()
+def identify(
+    history: Path = typer.Option(..., help="history table (CSV) on the model step"),
+    mapping: Path = typer.Option(..., help="YAML: which column is which signal"),
+    out: Path = typer.Option(Path("params.yaml"), help="identified model blocks (YAML)"),
+) -> None:
+    """Fit room and tank models (prediction-error method, Huber loss, k-step) from history."""
+    import yaml
+
+    from prosumer_daemon import app as root
+
+    try:
+        doc = root.identify_from_csv(history, mapping)
+    except ProsumerError as err:
+        _fail(err)
+    for r in doc["rooms"]:
+        f = r["fit"]
+        typer.echo(f"room {r['name']}: a={r['model']['a']:.5f}  {f['k_steps']}-step RMSE "
+                   f"{f['rmse_k_step_k']:.3f} K (1-step {f['rmse_1_step_k']:.3f} K, "
+                   f"{f['windows']} windows)")
+    if "tank" in doc:
+        f = doc["tank"]["fit"]
+        typer.echo(f"tank: {f['k_steps']}-step RMSE {f['rmse_k_step_k']:.3f} K "
+                   f"(1-step {f['rmse_1_step_k']:.3f} K)")
+    out.write_text("# identified by prosumer-daemon identify; copy the model blocks into the "
+                   "site YAML\n" + yaml.safe_dump(doc, sort_keys=False))
+    typer.echo(f"wrote {out}")
 
 
 def main() -> None:

@@ -1,0 +1,83 @@
+"""Key performance indicators of a closed-loop run, from its per-step table. Pure.
+
+The table has one row per control step (``dt_h`` each) with the plant's *true* values:
+``ci_g_per_kwh``, ``p_gtb_kw`` (import ≥ 0), ``p_btg_kw`` (export ≤ 0), ``p_pv_kw`` (≤ 0),
+``t_room_c.<room>`` with ``t_room_lo_c.<room>`` / ``t_room_hi_c.<room>`` (state and band at the
+step's end), ``t_dhw_c`` with ``t_dhw_lo_c`` / ``t_dhw_hi_c``, and ``solve_s``, ``fallback``.
+
+emission = Σ ci·import·Δt; consumed electricity = import + PV production − export;
+average footprint = emission ÷ consumed; comfort = ∫ max(0, lo − T) dt [K·h] per room.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+
+@dataclass(frozen=True)
+class EvDeparture:
+    """One departure: the SOC the EV left with, its target and whether the target was reachable
+    (enough connected time at full power from the arrival SOC)."""
+
+    departure_utc: str
+    soc_pct: float
+    target_soc_pct: float
+    reachable: bool
+    shortfall_kwh: float
+
+
+def kpis(df: pd.DataFrame, rooms: list[str], dt_h: float,
+         departures: list[EvDeparture] | None = None) -> dict:
+    """The KPI dictionary (keys as the virtual experiment's kpis.json)."""
+    ci = df["ci_g_per_kwh"].to_numpy(float)
+    imp = df["p_gtb_kw"].to_numpy(float)
+    exp = df["p_btg_kw"].to_numpy(float)
+    pv = df["p_pv_kw"].to_numpy(float)
+    emission_kg = float(np.sum(ci * imp) * dt_h / 1000.0)
+    import_kwh = float(np.sum(imp) * dt_h)
+    export_kwh = float(-np.sum(exp) * dt_h)
+    pv_kwh = float(-np.sum(pv) * dt_h)
+    consumed = import_kwh + pv_kwh - export_kwh
+    comfort, overheat = {}, {}
+    for r in rooms:
+        t = df[f"t_room_c.{r}"].to_numpy(float)
+        comfort[r] = float(np.sum(np.maximum(df[f"t_room_lo_c.{r}"].to_numpy(float) - t, 0.0))
+                           * dt_h)
+        overheat[r] = float(np.sum(np.maximum(t - df[f"t_room_hi_c.{r}"].to_numpy(float), 0.0))
+                            * dt_h)
+    td = df["t_dhw_c"].to_numpy(float)
+    dhw_below = float(np.sum(np.maximum(df["t_dhw_lo_c"].to_numpy(float) - td, 0.0)) * dt_h)
+    dhw_above = float(np.sum(np.maximum(td - df["t_dhw_hi_c"].to_numpy(float), 0.0)) * dt_h)
+    solve = df["solve_s"].to_numpy(float)
+    solve = solve[np.isfinite(solve)]
+    deps = departures or []
+    return {
+        "emission_kg": emission_kg,
+        "avg_footprint_g_per_kwh": emission_kg * 1000.0 / consumed if consumed > 0 else None,
+        "import_kwh": import_kwh,
+        "export_kwh": export_kwh,
+        "pv_kwh": pv_kwh,
+        "consumed_kwh": consumed,
+        "comfort_kh": comfort,
+        "overheat_kh": overheat,
+        "dhw_violation_kh": dhw_below + dhw_above,
+        "dhw_below_kh": dhw_below,
+        "dhw_above_kh": dhw_above,
+        "ev_departure_shortfall_kwh": float(sum(d.shortfall_kwh for d in deps)),
+        "ev_departure_shortfall_reachable_kwh": float(sum(d.shortfall_kwh for d in deps
+                                                          if d.reachable)),
+        "ev_departures": len(deps),
+        "cycles": int(len(df)),
+        "solve_s_median": float(np.median(solve)) if len(solve) else None,
+        "solve_s_max": float(np.max(solve)) if len(solve) else None,
+        "fallbacks": dict(Counter(str(x) for x in df["fallback"])),
+    }
+
+
+def reduction_pct(value: float, reference: float) -> float:
+    """How much lower ``value`` is than ``reference``, in % of the reference."""
+    return 100.0 * (reference - value) / reference if reference else float("nan")
