@@ -115,3 +115,95 @@ def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict
     except (KeyError, ValueError) as err:
         raise DataError(f"{history_csv}: {err}") from err
     return out
+
+
+def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *,
+             start=None, days: int | None = None, seed: int | None = None,
+             progress=None) -> dict:
+    """Run the virtual experiment and write kpis.json, timeseries.csv and figures.
+
+    One controller: files in ``out_dir``; several (``--compare``): ``out_dir/<controller>/`` plus
+    ``comparison.json``. Returns the comparison document.
+    """
+    import json
+
+    from prosumer_daemon.simulation.experiment import run_experiment
+    from prosumer_daemon.simulation.kpis import reduction_pct
+    from prosumer_daemon.simulation.scenario_config import load_scenario
+    from prosumer_daemon.simulation.twin import load_twin_config
+
+    scn = load_scenario(scenario, start=start, days=days, seed=seed)
+    site = load_site(scn.site_path)
+    twin_params = load_twin_config(scn.twin_path)
+    exp = run_experiment(scn, site, twin_params, controllers, progress=progress)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rooms = list(site.room_names)
+    doc: dict = {
+        "scenario": {"name": scn.name, "start_utc": scn.start_utc.isoformat(),
+                     "end_utc": scn.end_utc.isoformat(), "days": scn.days, "seed": scn.seed},
+        "identification": exp.identification,
+        "history_wall_s": exp.history_wall_s,
+        "controllers": {},
+    }
+    base = exp.runs.get("baseline")
+    perf = exp.runs.get("perfect")
+    for name, run in exp.runs.items():
+        folder = out if len(exp.runs) == 1 else out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        k = dict(run.kpis)
+        k["wall_s"] = run.wall_s
+        k["ev_departure_details"] = [d.__dict__ for d in run.departures]
+        (folder / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
+        run.timeseries.to_csv(folder / "timeseries.csv", index=False)
+        _figures(run.timeseries, rooms, folder, f"{scn.name}: {name}")
+        entry = {"kpis": k}
+        if base is not None:
+            entry["reduction_vs_baseline_pct"] = reduction_pct(k["emission_kg"],
+                                                               base.kpis["emission_kg"])
+            bf, cf = base.kpis["avg_footprint_g_per_kwh"], k["avg_footprint_g_per_kwh"]
+            entry["footprint_reduction_vs_baseline_pct"] = (
+                reduction_pct(cf, bf) if bf and cf else None)
+        if perf is not None:
+            entry["gap_to_perfect_pct"] = -reduction_pct(k["emission_kg"],
+                                                         perf.kpis["emission_kg"])
+        doc["controllers"][name] = entry
+    (out / "identification.json").write_text(json.dumps(exp.identification, indent=1) + "\n")
+    if len(exp.runs) > 1:
+        (out / "comparison.json").write_text(json.dumps(doc, indent=1) + "\n")
+        try:
+            from prosumer_daemon.simulation.plots import write_comparison_figure
+
+            write_comparison_figure({n: r.timeseries for n, r in exp.runs.items()},
+                                    out / "comparison.png")
+        except ImportError:
+            pass
+    return doc
+
+
+def _figures(df, rooms, folder: Path, title: str) -> None:
+    try:
+        from prosumer_daemon.simulation.plots import write_figures
+    except ImportError:  # plots need matplotlib
+        return
+    write_figures(df, rooms, folder, title)
+
+
+def comparison_table(doc: dict) -> str:
+    """The printed table of ``simulate --compare`` (and of a single run)."""
+    rows = [f"{'controller':<10} {'emission kg':>11} {'footprint g/kWh':>15} {'import kWh':>10} "
+            f"{'export kWh':>10} {'comfort K·h':>12} {'DHW K·h':>8} {'EV short kWh':>12} "
+            f"{'vs baseline':>11} {'vs perfect':>10}"]
+    for name, e in doc["controllers"].items():
+        k = e["kpis"]
+        fp = k["avg_footprint_g_per_kwh"]
+        red = e.get("reduction_vs_baseline_pct")
+        gap = e.get("gap_to_perfect_pct")
+        rows.append(
+            f"{name:<10} {k['emission_kg']:>11.2f} {fp if fp is None else round(fp, 1):>15} "
+            f"{k['import_kwh']:>10.1f} {k['export_kwh']:>10.1f} "
+            f"{sum(k['comfort_kh'].values()):>12.2f} {k['dhw_violation_kh']:>8.2f} "
+            f"{k['ev_departure_shortfall_kwh']:>12.2f} "
+            f"{'' if red is None else f'{red:+.1f} %':>11} "
+            f"{'' if gap is None else f'{gap:+.1f} %':>10}")
+    return "\n".join(rows)

@@ -123,6 +123,50 @@ def identify(
     typer.echo(f"wrote {out}")
 
 
+@app.command()
+def simulate(
+    scenario: str = typer.Option("nov-2021", help="shipped scenario name or a scenario YAML"),
+    controller: str = typer.Option("mpc", help="mpc, baseline or perfect"),
+    compare: str | None = typer.Option(None, help="comma list, e.g. mpc,baseline,perfect"),
+    days: int | None = typer.Option(None, min=1, help="days to simulate (default: scenario's)"),
+    start: str | None = typer.Option(None, help="first day (YYYY-MM-DD, local) instead of the "
+                                                "scenario's"),
+    seed: int | None = typer.Option(None, help="twin and forecast seed"),
+    out: Path = typer.Option(Path("sim-output"), help="output folder"),
+) -> None:
+    """Run the virtual experiment: controllers in closed loop with the digital twin."""
+    from datetime import date
+
+    from prosumer_daemon import app as root
+
+    names = tuple(c.strip() for c in (compare or controller).split(",") if c.strip())
+    d0 = None
+    if start is not None:
+        try:
+            d0 = date.fromisoformat(start)
+        except ValueError as err:
+            raise typer.BadParameter(f"--start: {start!r} is not a date (YYYY-MM-DD)") from err
+    bars: dict = {}
+
+    def progress(label: str, done: int, total: int) -> None:
+        bar = bars.get(label)
+        if bar is None:
+            bar = bars[label] = typer.progressbar(length=total, label=f"{label:<8}",
+                                                  file=sys.stderr)
+            bar.__enter__()
+        bar.update(done - bar.pos)
+        if done >= total:
+            bar.__exit__(None, None, None)
+
+    try:
+        doc = root.simulate(scenario, names, out, start=d0, days=days, seed=seed,
+                            progress=progress)
+    except (ProsumerError, ValueError) as err:
+        _fail(err)
+    typer.echo(root.comparison_table(doc))
+    typer.echo(f"wrote {out}")
+
+
 def main() -> None:
     try:
         app()

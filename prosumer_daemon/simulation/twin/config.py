@@ -1,0 +1,323 @@
+"""The twin's YAML file → validated pydantic models (``twin.schema``) → ``TwinParams``.
+
+Schema and units: ``config/twin.example.yaml`` (documented field by field). Every problem is
+reported at once in one ``ConfigError``, each as ``<yaml.path[i].field> (line N): <message>
+(got <value>)``; ``ConfigError.problems`` holds ``(where, message)`` pairs. Checks that span
+sections (room names referenced by adjacency, windows, airing and the initial state; tank layer
+indices; the PWM period against the time step) run once every field is valid.
+
+Public API: :func:`load_twin_config`, :func:`parse_twin_config`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.simulation.twin import params as tp
+from prosumer_daemon.simulation.twin.schema import (
+    ActuationCfg,
+    CopCfg,
+    StorageCfg,
+    TwinCfg,
+)
+
+# --------------------------------------------------------------------------------- cross checks
+
+Loc = tuple[str | int, ...]
+
+
+def _cross_checks(c: TwinCfg) -> list[tuple[Loc, str]]:
+    out: list[tuple[Loc, str]] = []
+    names = [r.name for r in c.rooms]
+    known = set(names)
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            msg = f"duplicate room name (also rooms[{names.index(n)}])"
+            out.append((("rooms", i, "name"), msg))
+
+    def room_ref(loc: Loc, name: str) -> None:
+        if name not in known:
+            out.append((loc, f"unknown room; rooms are {', '.join(names)}"))
+
+    for i, a in enumerate(c.adjacency):
+        for j, n in enumerate(a.rooms):
+            room_ref(("adjacency", i, "rooms", j), n)
+        if a.rooms[0] == a.rooms[1]:
+            out.append((("adjacency", i, "rooms"), "must name two different rooms"))
+    for i, e in enumerate(c.windows.events):
+        room_ref(("windows", "events", i, "room"), e.room)
+        if e.end <= e.start:
+            out.append((("windows", "events", i, "to"), "must be later than from"))
+    if (a := c.windows.airing) is not None:
+        for j, n in enumerate(a.rooms):
+            room_ref(("windows", "airing", "rooms", j), n)
+        if a.duration_min[1] < a.duration_min[0]:
+            out.append((("windows", "airing", "duration_min"), "needs [shortest, longest]"))
+        if a.between[1] <= a.between[0]:
+            out.append((("windows", "airing", "between"), "needs [from, to] with from < to"))
+    if (60 * c.twin.pwm_period_min) % c.twin.dt_s:
+        out.append((("twin", "pwm_period_min"), f"must be a multiple of dt_s ({c.twin.dt_s} s)"))
+    lo, hi = c.dhw.heat_pump.condenser_layers
+    if not 0 <= lo <= hi < c.dhw.layers:
+        out.append((("dhw", "heat_pump", "condenser_layers"),
+                    f"needs [lo, hi] with 0 ≤ lo ≤ hi < layers ({c.dhw.layers})"))
+    if c.dhw.top_sensor_layer is not None and not 0 <= c.dhw.top_sensor_layer < c.dhw.layers:
+        out.append((("dhw", "top_sensor_layer"), f"must be in [0, {c.dhw.layers - 1}]"))
+    if c.dhw.t_tap_c <= c.dhw.t_cold_c:
+        out.append((("dhw", "t_tap_c"), "must be above t_cold_c"))
+    for key in ("t_room_c", "t_slab_c"):
+        v = getattr(c.initial, key)
+        if isinstance(v, dict):
+            for n in v:
+                room_ref(("initial", key, n), n)
+            if key == "t_room_c" and (miss := [n for n in names if n not in v]):
+                out.append((("initial", key), f"lacks the rooms {', '.join(miss)}"))
+    if isinstance(c.initial.t_dhw_c, list) and len(c.initial.t_dhw_c) != c.dhw.layers:
+        out.append((("initial", "t_dhw_c"), f"needs one value or {c.dhw.layers} (one per layer)"))
+    return out
+
+
+# ----------------------------------------------------------------------------------- conversion
+
+
+def _cop(c: CopCfg) -> tp.CopParams:
+    return tp.CopParams(**c.model_dump())
+
+
+def _act(c: ActuationCfg) -> tp.ActuationError:
+    return tp.ActuationError(**c.model_dump())
+
+
+def _storage(c: StorageCfg) -> tp.StorageTwinParams:
+    return tp.StorageTwinParams(**c.model_dump())
+
+
+def _per_room(v: float | dict[str, float] | None, names: list[str]) -> dict[str, float] | None:
+    if v is None:
+        return None
+    return {n: float(v) for n in names} if not isinstance(v, dict) else dict(v)
+
+
+def to_twin_params(c: TwinCfg) -> tp.TwinParams:
+    """The validated schema as the twin's frozen dataclasses."""
+    names = [r.name for r in c.rooms]
+    rooms = tuple(
+        tp.RoomTwinParams(**{**r.model_dump(exclude={"glazing"}),
+                             "glazing": tuple(tp.Glazing(g.aperture_m2, g.azimuth_deg)
+                                              for g in r.glazing)})
+        for r in c.rooms)
+    sh = c.space_heating
+    hp = c.dhw.heat_pump
+    airing = None
+    if (a := c.windows.airing) is not None:
+        airing = tp.AiringParams(tuple(a.rooms), a.events_per_day, a.duration_min[0],
+                                 a.duration_min[1], a.between[0], a.between[1], a.ua_kw_per_k)
+    tank_fields = c.dhw.model_dump(exclude={"heat_pump"})
+    ini = c.initial
+    return tp.TwinParams(
+        name=c.twin.name,
+        timezone=c.twin.timezone,
+        dt_s=c.twin.dt_s,
+        pwm_period_min=c.twin.pwm_period_min,
+        rooms=rooms,
+        adjacency=tuple(tp.Adjacency(a.rooms[0], a.rooms[1], a.ua_kw_per_k)
+                        for a in c.adjacency),
+        t_boundary_c=c.t_boundary_c,
+        occupancy=tp.OccupancyParams(tuple(c.occupancy.weekday), tuple(c.occupancy.weekend),
+                                     c.occupancy.daily_variation_std),
+        window_events=tuple(tp.WindowEvent(e.room, e.start, e.end, e.ua_kw_per_k)
+                            for e in c.windows.events),
+        airing=airing,
+        space_heating=tp.SpaceHeatingTwinParams(
+            cop=_cop(sh.cop), phi_max_kw=sh.phi_max_kw, p_aux_kw=sh.p_aux_kw,
+            supply_mode=sh.supply_mode, panel_delta_k=sh.panel_delta_k,
+            heating_curve=tp.HeatingCurve(**sh.heating_curve.model_dump()),
+            min_on_min=sh.min_on_min, actuation=_act(sh.actuation)),
+        dhw=tp.TankTwinParams(**tank_fields, heat_pump=tp.DhwHeatPumpParams(
+            condenser_layers=hp.condenser_layers, phi_nominal_kw=hp.phi_nominal_kw,
+            cop=_cop(hp.cop), t_cond_ref_c=hp.t_cond_ref_c, t_source_ref_c=hp.t_source_ref_c,
+            capacity_per_k_cond=hp.capacity_per_k_cond,
+            capacity_per_k_source=hp.capacity_per_k_source, source=hp.source,
+            t_cutout_c=hp.t_cutout_c, cutout_hysteresis_k=hp.cutout_hysteresis_k,
+            actuation=_act(hp.actuation))),
+        battery=_storage(c.battery),
+        ev=_storage(c.ev),
+        pv=tp.PvTwinParams(**c.pv.model_dump()),
+        sensors=tp.SensorNoise(**c.sensors.model_dump()),
+        initial=tp.InitialState(
+            t_room_c=_per_room(ini.t_room_c, names),
+            t_slab_c=_per_room(ini.t_slab_c, names),
+            t_dhw_c=tuple(ini.t_dhw_c) if isinstance(ini.t_dhw_c, list) else ini.t_dhw_c,
+            soc_bat_pct=ini.soc_bat_pct, soc_ev_pct=ini.soc_ev_pct),
+    )
+
+
+# ------------------------------------------------------------------------------ error reporting
+
+
+def _path(loc: Loc) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def _line(root: yaml.Node | None, loc: Loc) -> int | None:
+    if root is None:
+        return None
+    node, line = root, root.start_mark.line + 1
+    for part in loc:
+        if isinstance(node, yaml.MappingNode):
+            hits = [(k, v) for k, v in node.value if k.value == str(part)]
+            if not hits:
+                break
+            key, node = hits[-1]
+            line = key.start_mark.line + 1
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int) \
+                and part < len(node.value):
+            node = node.value[part]
+            line = node.start_mark.line + 1
+        else:
+            break
+    return line
+
+
+def _allowed(loc: Loc) -> list[str]:
+    """Keys allowed next to ``loc[-1]`` (for "did you mean")."""
+    tp_: Any = TwinCfg
+    for part in loc[:-1]:
+        if isinstance(part, int):
+            continue
+        if not (isinstance(tp_, type) and issubclass(tp_, BaseModel)):
+            return []
+        fields = {f.alias or n: f for n, f in tp_.model_fields.items()}
+        if part not in fields:
+            return []
+        tp_ = fields[part].annotation
+        while args := typing.get_args(tp_):
+            if typing.get_origin(tp_) in (typing.Union, types.UnionType):
+                tp_ = next(a for a in args if a is not type(None))
+            elif typing.get_origin(tp_) is list:
+                tp_ = args[0]
+            else:
+                break
+    if isinstance(tp_, type) and issubclass(tp_, BaseModel):
+        return [f.alias or n for n, f in tp_.model_fields.items()]
+    return []
+
+
+def _raw(data: Any, loc: Loc) -> tuple[bool, Any]:
+    for part in loc:
+        try:
+            data = data[part]
+        except (KeyError, IndexError, TypeError):
+            return False, None
+    return True, data
+
+
+def _message(err: dict) -> str:
+    kind = err["type"]
+    if kind == "missing":
+        return "required key is missing"
+    if kind == "extra_forbidden":
+        allowed = _allowed(tuple(err["loc"]))
+        close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        return "unknown key" + hint + ("; allowed: " + ", ".join(allowed) if allowed else "")
+    return err["msg"].removeprefix("Value error, ")
+
+
+def _join(messages: list[str]) -> str:
+    """One message for the branches of a union ("Input should be a valid number or list")."""
+    head = "Input should be "
+    if len(messages) > 1 and all(m.startswith(head) for m in messages):
+        return head + " or ".join(m.removeprefix(head) for m in messages)
+    return "; ".join(dict.fromkeys(messages))
+
+
+def _clean_loc(loc: tuple) -> Loc:
+    """Drop pydantic's union-branch labels (e.g. 'float', 'dict[str,float]') from a location."""
+    return tuple(p for p in loc if isinstance(p, int) or "[" not in p and p not in (
+        "float", "int", "str", "list", "dict", "function-after", "function-before"))
+
+
+def _fail(source: str, items: list[tuple[Loc, str]], data: Any, root: yaml.Node | None):
+    entries, seen = [], set()
+    for loc, msg in items:
+        line = _line(root, loc)
+        where = _path(loc) + (f" (line {line})" if line is not None else "")
+        found, value = _raw(data, loc)
+        text = msg + (f" (got {value!r})" if found and not isinstance(value, dict | list)
+                      else "")
+        if (where, text) not in seen:
+            seen.add((where, text))
+            entries.append((where, text))
+    head = f"{source}: {len(entries)} problem{'s' if len(entries) != 1 else ''} in the twin " \
+           "configuration:\n"
+    raise ConfigError(head + "\n".join(f"  {w}: {m}" for w, m in entries), entries)
+
+
+def _parse(data: Any, source: str, root: yaml.Node | None) -> tp.TwinParams:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: the twin configuration must be a mapping",
+                          [(source, "not a mapping")])
+    try:
+        cfg = TwinCfg.model_validate(data)
+    except ValidationError as err:
+        items = [(_clean_loc(tuple(e["loc"])), _message(e)) for e in err.errors()]
+        # a union (number | mapping) reports every branch: keep the most specific location
+        locs = {loc for loc, _ in items}
+        merged: dict[Loc, list[str]] = {}
+        for loc, m in items:
+            if not any(len(o) > len(loc) and o[:len(loc)] == loc for o in locs):
+                merged.setdefault(loc, []).append(m)
+        _fail(source, [(loc, _join(ms)) for loc, ms in merged.items()], data, root)
+    problems = _cross_checks(cfg)
+    if problems:
+        _fail(source, problems, data, root)
+    return to_twin_params(cfg)
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that keeps scalars containing ':' as strings (YAML 1.1 would read 20:00 as
+    the base-60 integer 1200 and date-times as datetimes)."""
+
+    _AS_STR = frozenset(("tag:yaml.org,2002:int", "tag:yaml.org,2002:float",
+                         "tag:yaml.org,2002:timestamp"))
+
+    def resolve(self, kind, value, implicit):
+        tag = super().resolve(kind, value, implicit)
+        if kind is yaml.ScalarNode and implicit[0] and ":" in value and tag in self._AS_STR:
+            return "tag:yaml.org,2002:str"
+        return tag
+
+
+def parse_twin_config(data: dict, source: str = "<dict>") -> tp.TwinParams:
+    """Validate an already-loaded mapping (same rules as the file, without line numbers)."""
+    return _parse(data, source, None)
+
+
+def load_twin_config(path: str | Path) -> tp.TwinParams:
+    """Read, validate and convert the twin YAML file; ``ConfigError`` lists every problem."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
+    try:
+        root = yaml.compose(text, Loader=_Loader)
+        data = yaml.load(text, Loader=_Loader)  # noqa: S506 — a SafeLoader subclass
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"{source} (line {mark.line + 1})" if mark else source
+        msg = f"YAML syntax error: {getattr(err, 'problem', None) or err}"
+        raise ConfigError(f"{where}: {msg}", [(where, msg)]) from err
+    return _parse(data, source, root)

@@ -1,0 +1,278 @@
+"""Pydantic models of the twin's YAML (``extra="forbid"``, frozen): types, ranges, defaults.
+
+Field by field documentation: ``config/twin.example.yaml``. Loading, cross-section checks, error
+reporting and the conversion to ``TwinParams`` live in ``twin.config``.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    AllowInfNan,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+)
+
+# ---------------------------------------------------------------------------------- value types
+
+
+def _check(ok, message: str) -> AfterValidator:
+    def run(v):
+        if not ok(v):
+            raise ValueError(message)
+        return v
+
+    return AfterValidator(run)
+
+
+Num = Annotated[float, Strict(), AllowInfNan(False)]
+Int = Annotated[int, Strict()]
+Pos = Annotated[Num, _check(lambda v: v > 0, "must be > 0")]
+NonNeg = Annotated[Num, _check(lambda v: v >= 0, "must be ≥ 0")]
+Frac = Annotated[Num, _check(lambda v: 0 <= v <= 1, "must be in [0, 1]")]
+Eff = Annotated[Num, _check(lambda v: 0 < v <= 1, "must be in (0, 1]")]
+Pct = Annotated[Num, _check(lambda v: 0 <= v <= 100, "must be in [0, 100] %")]
+Azimuth = Annotated[Num, _check(lambda v: 0 <= v <= 360, "must be in [0, 360] degrees")]
+Profile = Annotated[list[Frac], Field(min_length=24, max_length=24)]
+
+
+def _clock(v: Any) -> int:
+    """ "HH:MM" → minutes after local midnight ("24:00" allowed)."""
+    msg = 'must be a local time "HH:MM" from 00:00 to 24:00'
+    hh, sep, mm = v.strip().partition(":") if isinstance(v, str) else ("", "", "")
+    if not (sep and hh.isdigit() and mm.isdigit() and len(mm) == 2):
+        raise ValueError(msg)
+    minutes = int(hh) * 60 + int(mm)
+    if int(mm) > 59 or minutes > 1440:
+        raise ValueError(msg)
+    return minutes
+
+
+def _local(v: Any) -> datetime:
+    msg = 'must be a local date-time "YYYY-MM-DDTHH:MM" without a UTC offset'
+    if isinstance(v, str):
+        try:
+            v = datetime.fromisoformat(v.strip())
+        except ValueError:
+            raise ValueError(msg) from None
+    if not isinstance(v, datetime) or v.tzinfo is not None:
+        raise ValueError(msg)
+    return v
+
+
+def _tz(v: str) -> str:
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(v)
+    except (ZoneInfoNotFoundError, ValueError, OSError):
+        raise ValueError("unknown time zone; use an IANA name such as Europe/Zurich") from None
+    return v
+
+
+Clock = Annotated[int, BeforeValidator(_clock)]
+LocalTime = Annotated[datetime, BeforeValidator(_local)]
+
+
+# --------------------------------------------------------------------------------------- schema
+
+
+class _M(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TwinInfo(_M):
+    name: str = Field(min_length=1)
+    timezone: Annotated[str, AfterValidator(_tz)] = "Europe/Zurich"
+    dt_s: Annotated[Int, _check(lambda v: 1 <= v <= 60 and 60 % v == 0,
+                                "must divide 60 (e.g. 60, 30, 20, 15, 10)")] = 60
+    pwm_period_min: Annotated[Int, _check(lambda v: v >= 1 and 15 % v == 0,
+                                          "must divide 15 (1, 3, 5 or 15)")] = 15
+
+
+class GlazingCfg(_M):
+    aperture_m2: NonNeg
+    azimuth_deg: Azimuth | None = 180.0
+
+
+class RoomCfg(_M):
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    name: str = Field(min_length=1)
+    c_air_kwh_per_k: Pos
+    c_slab_kwh_per_k: Pos
+    ua_air_slab_kw_per_k: Pos
+    ua_air_amb_kw_per_k: NonNeg
+    ua_slab_amb_kw_per_k: NonNeg = 0.0
+    ua_air_boundary_kw_per_k: NonNeg = 0.0
+    glazing: list[GlazingCfg] = []
+    solar_to_slab_frac: Frac = 0.6
+    internal_gain_peak_kw: NonNeg = 0.0
+    internal_to_slab_frac: Frac = 0.3
+    phi_on_kw: Pos = 2.0
+
+
+class AdjacencyCfg(_M):
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    rooms: tuple[str, str]
+    ua_kw_per_k: NonNeg
+
+
+class OccupancyCfg(_M):
+    weekday: Profile
+    weekend: Profile
+    daily_variation_std: NonNeg = 0.0
+
+
+class WindowEventCfg(_M):
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True,
+                              populate_by_name=True)
+    room: str
+    start: LocalTime = Field(alias="from")
+    end: LocalTime = Field(alias="to")
+    ua_kw_per_k: NonNeg
+
+
+class AiringCfg(_M):
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    rooms: list[str] = Field(min_length=1)
+    events_per_day: NonNeg
+    duration_min: tuple[Pos, Pos]
+    between: tuple[Clock, Clock]
+    ua_kw_per_k: NonNeg
+
+
+class WindowsCfg(_M):
+    events: list[WindowEventCfg] = []
+    airing: AiringCfg | None = None
+
+
+class CopCfg(_M):
+    carnot_efficiency: Eff = 0.45
+    condenser_approach_k: NonNeg = 3.0
+    evaporator_approach_k: NonNeg = 6.0
+    min_lift_k: Pos = 10.0
+    cop_min: Pos = 1.0
+    cop_max: Pos = 8.0
+    defrost_penalty_frac: Annotated[Num, _check(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.0
+    defrost_band_c: tuple[Num, Num] = (-7.0, 4.0)
+
+
+class ActuationCfg(_M):
+    bias_std: NonNeg = 0.0
+    noise_std: NonNeg = 0.0
+
+
+class HeatingCurveCfg(_M):
+    t_supply_design_c: Num = 32.0
+    t_amb_design_c: Annotated[Num, _check(lambda v: v < 20, "must be below 20 °C")] = -8.0
+    t_supply_at_20c_c: Num = 24.0
+    t_supply_min_c: Num = 22.0
+    t_supply_max_c: Num = 40.0
+
+
+class SpaceHeatingCfg(_M):
+    phi_max_kw: Pos
+    p_aux_kw: NonNeg = 0.0
+    min_on_min: NonNeg = 5.0
+    supply_mode: Literal["panel", "heating_curve"] = "panel"
+    panel_delta_k: NonNeg = 6.0
+    heating_curve: HeatingCurveCfg = HeatingCurveCfg()
+    cop: CopCfg = CopCfg()
+    actuation: ActuationCfg = ActuationCfg()
+
+
+class DhwHeatPumpCfg(_M):
+    condenser_layers: tuple[Int, Int]
+    phi_nominal_kw: Pos
+    t_cond_ref_c: Num = 50.0
+    t_source_ref_c: Num = 7.0
+    capacity_per_k_cond: Num = -0.008
+    capacity_per_k_source: Num = 0.02
+    source: Literal["ambient", "plant_room"] = "ambient"
+    t_cutout_c: Num = 65.0
+    cutout_hysteresis_k: NonNeg = 3.0
+    cop: CopCfg = CopCfg(condenser_approach_k=5.0)
+    actuation: ActuationCfg = ActuationCfg()
+
+
+class TankCfg(_M):
+    volume_l: Pos
+    layers: Annotated[Int, _check(lambda v: 6 <= v <= 200,
+                                  "must be an integer from 6 to 200 (a stratified tank)")]
+    ua_kw_per_k: NonNeg
+    height_to_diameter: Pos = 2.5
+    k_eff_w_per_m_k: NonNeg = 1.2
+    rho_cp_kj_per_l_k: Pos = 4.12
+    t_plant_room_c: Num = 18.0
+    t_cold_c: Num = 10.0
+    t_tap_c: Num = 40.0
+    tap_flow_l_per_min: Pos = 6.0
+    top_sensor_layer: Int | None = None
+    heat_pump: DhwHeatPumpCfg
+
+
+class StorageCfg(_M):
+    capacity_kwh: Pos
+    p_ch_max_kw: NonNeg
+    p_ds_max_kw: NonNeg
+    eta_ch: Eff
+    eta_ds: Eff
+    self_discharge_pct_per_day: Annotated[Num, _check(lambda v: 0 <= v < 100,
+                                                      "must be in [0, 100) % per day")] = 0.0
+    taper_band_pct: Annotated[Num, _check(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
+
+
+class PvCfg(_M):
+    latitude_deg: Annotated[Num, _check(lambda v: -90 <= v <= 90, "must be in [-90, 90]")]
+    longitude_deg: Annotated[Num, _check(lambda v: -180 <= v <= 180, "must be in [-180, 180]")]
+    tilt_deg: Annotated[Num, _check(lambda v: 0 <= v <= 90, "must be in [0, 90] degrees")]
+    azimuth_deg: Azimuth
+    p_dc0_kw: NonNeg
+    p_ac0_kw: Pos
+    gamma_pdc_per_k: Num = -0.0037
+    system_loss_frac: Annotated[Num, _check(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.14
+    albedo: Frac = 0.2
+    u0_w_per_m2_k: Pos = 25.0
+    u1_w_s_per_m3_k: NonNeg = 6.84
+    wind_m_per_s: NonNeg = 1.5
+    iam_b0: NonNeg = 0.05
+    eta_inv_nom: Eff = 0.96
+
+
+class SensorsCfg(_M):
+    t_room_c: NonNeg = 0.0
+    t_dhw_c: NonNeg = 0.0
+    soc_pct: NonNeg = 0.0
+    p_rel: NonNeg = 0.0
+    dhw_draw_rel: NonNeg = 0.0
+
+
+class InitialCfg(_M):
+    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    t_room_c: Num | dict[str, Num]
+    t_slab_c: Num | dict[str, Num] | None = None
+    t_dhw_c: Num | list[Num] = 50.0
+    soc_bat_pct: Pct = 50.0
+    soc_ev_pct: Pct = 50.0
+
+
+class TwinCfg(_M):
+    twin: TwinInfo
+    rooms: list[RoomCfg] = Field(min_length=1)
+    adjacency: list[AdjacencyCfg] = []
+    t_boundary_c: Num = 20.0
+    occupancy: OccupancyCfg
+    windows: WindowsCfg = WindowsCfg()
+    space_heating: SpaceHeatingCfg
+    dhw: TankCfg
+    battery: StorageCfg
+    ev: StorageCfg
+    pv: PvCfg
+    sensors: SensorsCfg = SensorsCfg()
+    initial: InitialCfg
