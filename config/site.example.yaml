@@ -31,6 +31,8 @@ model_dt_min: 15               # base step [min] of the model coefficients; must
 #               cross midnight (write two rules). When rules overlap, the later one wins.
 #   exceptions: list of {from, to, band} with local date-times "YYYY-MM-DDTHH:MM" (end
 #               exclusive); an exception wins over every weekly rule.
+#   plan_margin_k: the MPC plans above lo + m (never above hi): a back-off against forecast
+#               and model errors; comfort is judged against [lo, hi]. Default 0.
 # Paper: the unit's comfort zone is 22–23 °C, relaxed to 21–25 °C from 8 am to 8 pm (occupants
 # are likely absent). The three rooms share it through the YAML anchor &umar_comfort.
 
@@ -50,6 +52,7 @@ rooms:
       weekly:
         - {days: [mon, tue, wed, thu, fri, sat, sun], from: "08:00", to: "20:00", band: [21.0, 25.0]}
       exceptions: []           # e.g. - {from: "2021-12-24T00:00", to: "2021-12-27T00:00", band: [20, 24]}
+      plan_margin_k: 0.2       # the MPC plans 0.2 K above the lower bound (back-off)
 
   - name: "273"                # corner room, ≈25 m²: two façades, more loss and more glazing
     # UA = 30 W/K, C = 2.5 kWh/K, glazing 5 m² × g 0.5 = 2.5 m² effective.
@@ -94,6 +97,8 @@ dhw:                           # domestic hot water: 300 L tank, on/off heat pum
     default: [45.0, 60.0]
     weekly:                    # Legionella: 59–60 °C on Sunday morning 4–6 am (paper)
       - {days: [sun], from: "04:00", to: "06:00", band: [59.0, 60.0]}
+    plan_margin_k: 7.0         # plan ≥ 52 °C: a big unforecast draw (65 L ≈ −6.5 K in 15 min)
+                               # must not take the tank below 45 °C
 
 battery:                       # stationary Li-ion battery (paper: 17.5 kWh, ±5 kW)
   capacity_kwh: 17.5
@@ -113,6 +118,7 @@ ev:                            # bidirectional EV (paper: 50 kWh, ±7 kW, simula
   self_loss_pct_per_h: 0.0
   soc_min_pct: 20.0
   departure_soc_pct: 80.0      # target at each departure (soft); must exceed soc_min_pct
+  departure_margin_pct: 2.0    # the MPC aims 2 % above the target (charger and model mismatch)
 
 pv:                            # P̂_pv = β0 + β1·G + β2·T_amb [kW] (≤ 0), G = GHI [W/m²]
   beta0_kw: 0.0

@@ -197,6 +197,7 @@ class BandScheduleConfig(_Strict):
     default: Band
     weekly: list[WeeklyRuleConfig] = []
     exceptions: list[ExceptionConfig] = []
+    plan_margin_k: NonNegative = 0.0
 
 
 class RoomModelConfig(_Strict):
@@ -255,6 +256,8 @@ class BatteryConfig(_Strict):
 
 class EvConfig(BatteryConfig):
     departure_soc_pct: Percent
+    departure_margin_pct: Annotated[
+        Num, _require(lambda v: 0 <= v <= 20, "must be in [0, 20] %")] = 0.0
 
     @field_validator("departure_soc_pct")
     @classmethod
@@ -435,7 +438,7 @@ def _schedule(cfg: BandScheduleConfig) -> BandSchedule:
         )
         for e in cfg.exceptions
     )
-    return BandSchedule(cfg.default[0], cfg.default[1], rules, exceptions)
+    return BandSchedule(cfg.default[0], cfg.default[1], rules, exceptions, cfg.plan_margin_k)
 
 
 def _room(cfg: RoomConfig) -> RoomParams:
@@ -476,6 +479,7 @@ def _storage(cfg: BatteryConfig) -> BatteryParams:
         self_loss_pct_per_h=cfg.self_loss_pct_per_h,
         soc_min_pct=cfg.soc_min_pct,
         departure_soc_pct=getattr(cfg, "departure_soc_pct", None),
+        departure_margin_pct=getattr(cfg, "departure_margin_pct", 0.0),
     )
 
 

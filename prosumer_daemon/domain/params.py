@@ -45,6 +45,7 @@ class BandSchedule:
     default_hi_c: float
     rules: tuple[BandRule, ...] = ()
     exceptions: tuple[BandException, ...] = ()
+    plan_margin_k: float = 0.0  # the MPC plans above lo + m (back-off, see optimization.inputs)
 
 
 @dataclass(frozen=True)
@@ -107,6 +108,7 @@ class BatteryParams:
     self_loss_pct_per_h: float
     soc_min_pct: float
     departure_soc_pct: float | None = None
+    departure_margin_pct: float = 0.0  # EV: the MPC plans for the target + this margin
 
 
 @dataclass(frozen=True)

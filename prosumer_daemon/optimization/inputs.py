@@ -13,7 +13,7 @@ from datetime import datetime
 import numpy as np
 
 from prosumer_daemon.domain.bands import bands_at
-from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.params import BandSchedule, SiteParams
 from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import InputError
@@ -44,6 +44,21 @@ class OcpInputs:
     inv_cop_sh: np.ndarray
     big_m_kw: float
     clamped: tuple[str, ...] = ()
+
+
+MIN_PLAN_WIDTH_K = 0.5
+
+
+def planning_band(schedule: BandSchedule, times, tz: str) -> tuple[np.ndarray, np.ndarray]:
+    """The band the MPC plans in: the lower bound raised by the schedule's ``plan_margin_k``, but
+    never closer than ``MIN_PLAN_WIDTH_K`` to the upper bound (nor below the true lower bound). A
+    back-off against forecast and model errors on the side that hurts (a cold room, a tank too
+    cold for a shower); the plant is judged against the true band."""
+    lo, hi = bands_at(schedule, times, tz)
+    m = schedule.plan_margin_k
+    if m <= 0:
+        return lo, hi
+    return np.maximum(np.minimum(lo + m, hi - MIN_PLAN_WIDTH_K), lo), hi
 
 
 def _finite(name: str, value: float) -> float:
@@ -77,10 +92,10 @@ def prepare_inputs(site: SiteParams, grid: TimeGrid, state: PlantState,
     times = grid.boundaries(fc.t0_utc)
     r_lo, r_hi = [], []
     for rm in site.rooms:
-        lo, hi = bands_at(rm.band, times, site.timezone)
+        lo, hi = planning_band(rm.band, times, site.timezone)
         r_lo.append(lo)
         r_hi.append(hi)
-    d_lo, d_hi = bands_at(site.dhw.band, times, site.timezone)
+    d_lo, d_hi = planning_band(site.dhw.band, times, site.timezone)
     w_room = np.array([resample(rm.a, room_disturbance_k(rm, t_amb, ghi), grid).w
                        for rm in site.rooms])
     w_dhw = resample(site.dhw.a, dhw_disturbance_k(site.dhw, fc.dhw_draw_l[:nb], t_amb), grid).w
@@ -103,7 +118,8 @@ def prepare_inputs(site: SiteParams, grid: TimeGrid, state: PlantState,
         if j == 0:
             continue
         k = int(np.searchsorted(off, j))  # first grid boundary at or after base boundary j
-        target[k] = np.nanmax([target[k], min(base_tgt[j], 100.0)])
+        target[k] = np.nanmax([target[k],
+                               min(base_tgt[j] + site.ev.departure_margin_pct, 100.0)])
     p_fix = grid.mean_over_steps(fc.p_fix_kw[:nb])
     p_pv = np.minimum(grid.mean_over_steps(fc.p_pv_kw[:nb]), 0.0)
     dev_in = (site.space_heating.p_max_kw + site.dhw.p_max_kw + site.battery.p_ch_max_kw

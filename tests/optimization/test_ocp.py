@@ -325,3 +325,17 @@ def test_measured_unplugged_ev_overrides_the_forecast_window(milp):
     plan = milp.make_step(state(s, soc_ev=30, ev_connected=False), fc)
     assert np.all(plan.ev_connected[:10] == 0.0)
     assert np.all(plan.p_ev_ch_kw == pytest.approx(0.0, abs=1e-7))
+
+
+def test_planning_margin_tightens_the_band_the_ocp_sees(milp):
+    from prosumer_daemon.optimization.inputs import planning_band
+
+    s = milp.site
+    tank = replace(s.dhw.band, plan_margin_k=4.0)
+    times = [datetime(2021, 11, 15, 12, tzinfo=UTC), datetime(2021, 11, 21, 3, 30, tzinfo=UTC)]
+    lo, hi = planning_band(tank, times, "Europe/Zurich")
+    np.testing.assert_allclose(lo, [49.0, 59.5])  # 45+4; the 59–60 boost keeps 0.5 K of room
+    np.testing.assert_allclose(hi, [60.0, 60.0])
+    s2 = replace(s, dhw=replace(s.dhw, band=tank))
+    plan = MpcController(s2).make_step(state(s2, t_dhw=52.0), forecasts(T0))
+    assert np.all(plan.t_dhw_lo_c >= 49.0 - 1e-9)
