@@ -169,3 +169,11 @@ solver:                        # optional block; these are the defaults
     battery: 4
     ev: 4
     grid: 4
+
+flex:                          # flexibility envelope and DSO requests (optional block)
+  rho_h: 6.0                   # e^(−t/ρ) weight of the bound objectives J↑/J↓ [h]
+  reward_g_per_kwh: 1.0        # size of that reward: small next to w1/w2 (no comfort bought)
+  min_lead_time_min: 15        # a request must start at least this long after it arrives
+  tolerance_kw: 0.5            # default tracking tolerance of a request [kW]
+  rebound_horizon_h: 3.0       # delivery is watched this long after a window for rebound
+  envelope_validity_min: 30    # an envelope expires this long after its cycle

@@ -47,6 +47,7 @@ from prosumer_daemon.domain.params import (
     BandSchedule,
     BatteryParams,
     DhwParams,
+    FlexParams,
     GridParams,
     GridSpec,
     PvParams,
@@ -334,6 +335,17 @@ class SolverConfig(_Strict):
     binaries: BinariesConfig = BinariesConfig()
 
 
+class FlexConfig(_Strict):
+    rho_h: Positive = 6.0
+    reward_g_per_kwh: Positive = 1.0
+    min_lead_time_min: Annotated[Num, _require(lambda v: 0 <= v <= 1440, "must be in [0, 1440]")
+                                 ] = 15
+    tolerance_kw: Positive = 0.5
+    rebound_horizon_h: Annotated[Num, _require(lambda v: 0 <= v <= 24, "must be in [0, 24] h")
+                                 ] = 3.0
+    envelope_validity_min: AtLeastOne = 30
+
+
 class SiteConfig(_Strict):
     site: SiteInfoConfig
     model_dt_min: Annotated[
@@ -350,6 +362,7 @@ class SiteConfig(_Strict):
     weights: WeightsConfig
     horizon: HorizonConfig = HorizonConfig(steps=list(DEFAULT_STEPS))
     solver: SolverConfig = SolverConfig()
+    flex: FlexConfig = FlexConfig()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -520,6 +533,11 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
         weights=Weights(**cfg.weights.model_dump()),
         horizon=GridSpec(tuple(b.minutes for b in cfg.horizon.blocks for _ in range(b.count))),
         solver=_solver(cfg.solver),
+        flex=FlexParams(rho_h=cfg.flex.rho_h, reward_g_per_kwh=cfg.flex.reward_g_per_kwh,
+                        min_lead_time_min=int(cfg.flex.min_lead_time_min),
+                        tolerance_kw=cfg.flex.tolerance_kw,
+                        rebound_horizon_h=cfg.flex.rebound_horizon_h,
+                        envelope_validity_min=int(cfg.flex.envelope_validity_min)),
     )
 
 

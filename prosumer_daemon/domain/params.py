@@ -165,6 +165,26 @@ class SolverOptions:
 
 
 @dataclass(frozen=True)
+class FlexParams:
+    """Flexibility envelope and DSO requests (DESIGN §5).
+
+    ``rho_h``: time constant of the decaying weight e^{−t/ρ} of the bound objectives J↑/J↓;
+    ``reward_g_per_kwh``: size of that reward, small next to the comfort weights so the bounds do
+    not buy comfort violations; ``min_lead_time_min``: a request must start at least this long
+    after it arrives; ``tolerance_kw``: default tracking tolerance; ``rebound_horizon_h``: how long
+    after a window delivery is watched for rebound; ``envelope_validity_min``: an envelope's
+    lifetime after its cycle.
+    """
+
+    rho_h: float = 6.0
+    reward_g_per_kwh: float = 1.0
+    min_lead_time_min: int = 15
+    tolerance_kw: float = 0.5
+    rebound_horizon_h: float = 3.0
+    envelope_validity_min: int = 30
+
+
+@dataclass(frozen=True)
 class GridSpec:
     """The optimisation time grid: step lengths in minutes (multiples of the base step)."""
 
@@ -188,6 +208,7 @@ class SiteParams:
     weights: Weights
     horizon: GridSpec
     solver: SolverOptions = field(default_factory=SolverOptions)
+    flex: FlexParams = field(default_factory=FlexParams)
 
     @property
     def room_names(self) -> tuple[str, ...]:

@@ -9,7 +9,8 @@ fall back. The problem is built once per (site, grid, mode) and re-solved with n
 from __future__ import annotations
 
 import time
-from datetime import timedelta
+from dataclasses import dataclass
+from datetime import datetime, timedelta
 
 import cvxpy as cp
 import numpy as np
@@ -20,7 +21,7 @@ from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import SolverFailed, SolverTimeout
 from prosumer_daemon.optimization.inputs import OcpInputs, prepare_inputs
-from prosumer_daemon.optimization.problem import OcpProblem
+from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec
 
 # grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
 LEASE_GRACE = timedelta(minutes=5)
@@ -52,6 +53,47 @@ _quiet_highs_banner()
 
 def grid_for(site: SiteParams) -> TimeGrid:
     return TimeGrid(site.horizon.step_minutes, base_min=site.model_dt_min)
+
+
+@dataclass(frozen=True)
+class TrackingWindow:
+    """An accepted DSO request as the MPC sees it: hold the aggregate power of all assets except
+    uncontrolled loads at ``power_kw`` from ``start_utc`` to ``end_utc``."""
+
+    start_utc: datetime
+    end_utc: datetime
+    power_kw: float
+    request_id: str = ""
+
+
+def refine_grid(grid: TimeGrid, t0_utc: datetime, windows) -> TimeGrid:
+    """The grid with extra boundaries at every window start and end inside the horizon, so a
+    window is represented exactly (times on the base step; DESIGN §5)."""
+    base = grid.base_min
+    cuts = {int(round(h * 60)) for h in grid.boundary_h}
+    horizon_min = max(cuts)
+    for w in windows:
+        for t in (w.start_utc, w.end_utc):
+            m = (t - t0_utc).total_seconds() / 60.0
+            if 0 < m < horizon_min:
+                if abs(m / base - round(m / base)) > 1e-9:
+                    raise ValueError(f"window time {t.isoformat()} is not on the {base}-min grid")
+                cuts.add(int(round(m)))
+    b = sorted(cuts)
+    return TimeGrid(tuple(b[i + 1] - b[i] for i in range(len(b) - 1)), base_min=base)
+
+
+def tracking_steps(grid: TimeGrid, t0_utc: datetime, windows) -> tuple[tuple[int, ...],
+                                                                        np.ndarray]:
+    """Grid steps inside a window and the requested power on each."""
+    steps, power = [], []
+    for k, start in enumerate(grid.starts(t0_utc)):
+        for w in windows:
+            if w.start_utc <= start < w.end_utc:
+                steps.append(k)
+                power.append(w.power_kw)
+                break
+    return tuple(steps), np.array(power, dtype=float)
 
 
 def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
@@ -209,29 +251,73 @@ class MpcController:
     def __init__(self, site: SiteParams, mode: str | None = None, grid: TimeGrid | None = None,
                  warm_start: bool = True):
         self.site = site
-        self.grid = grid or grid_for(site)
+        self.base_grid = self.grid = grid or grid_for(site)
         self.mode = mode or site.solver.mode
         self.warm_start = warm_start
         self._ocp: OcpProblem | None = None
+        self._tracking: TrackingSpec | None = None
+        self.windows: tuple[TrackingWindow, ...] = ()
         self.build_s = 0.0
+        self.builds = 0
 
     @property
     def ocp(self) -> OcpProblem:
         if self._ocp is None:
             t = time.perf_counter()
-            self._ocp = OcpProblem(self.site, self.grid, self.mode)
+            self._ocp = OcpProblem(self.site, self.grid, self.mode, self._tracking)
             self.build_s = time.perf_counter() - t
+            self.builds += 1
         return self._ocp
 
     def rebuild(self, site: SiteParams | None = None, grid: TimeGrid | None = None) -> None:
         if site is not None:
             self.site = site
-            self.grid = grid or grid_for(site)
+            self.base_grid = self.grid = grid or grid_for(site)
         elif grid is not None:
-            self.grid = grid
+            self.base_grid = self.grid = grid
         self._ocp = None
 
+    def set_windows(self, windows) -> None:
+        """The accepted DSO windows to track from the next step on (empty: none)."""
+        self.windows = tuple(windows)
+
+    def _structure_for(self, t0: datetime) -> np.ndarray | None:
+        """Refine the grid and the tracking steps for the windows in the horizon; rebuild the
+        problem only when that structure changed. Returns the requested power per window step."""
+        end = t0 + timedelta(hours=self.base_grid.horizon_h)
+        active = [w for w in self.windows if w.end_utc > t0 and w.start_utc < end]
+        if not active:
+            grid, spec, power = self.base_grid, None, None
+        else:
+            grid = refine_grid(self.base_grid, t0, active)
+            steps, power = tracking_steps(grid, t0, active)
+            spec = TrackingSpec(steps) if steps else None
+        if grid != self.grid or spec != self._tracking:
+            self.grid, self._tracking, self._ocp = grid, spec, None
+        return power if spec is not None else None
+
     def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan:
+        power = self._structure_for(forecasts.t0_utc)
         x = prepare_inputs(self.site, self.grid, state, forecasts)
-        report, _ = solve(self.ocp, x, warm_start=self.warm_start)
-        return extract_plan(self.ocp, x, report, self.name)
+        ocp = self.ocp
+        if ocp.p_track is not None:
+            ocp.p_track.value = power
+        report, _ = solve(ocp, x, warm_start=self.warm_start)
+        return extract_plan(ocp, x, report, self.name)
+
+    def verify(self, state: PlantState, forecasts: Forecasts, window: TrackingWindow,
+               tolerance_kw: float) -> Plan:
+        """Solve once with ``window`` (and the accepted ones) as a hard constraint |P − P_req| ≤
+        tolerance: the re-verification of a request (DESIGN §5). Raises SolveError if the
+        building cannot hold it; the caller judges the plan's comfort."""
+        t0 = forecasts.t0_utc
+        windows = [*self.windows, window]
+        grid = refine_grid(self.base_grid, t0, windows)
+        steps, power = tracking_steps(grid, t0, windows)
+        if not steps:
+            raise ValueError("the window does not overlap the horizon")
+        ocp = OcpProblem(self.site, grid, self.mode, TrackingSpec(steps, tolerance_kw))
+        x = prepare_inputs(self.site, grid, state, forecasts)
+        ocp.p_track.value = power
+        report, _ = solve(ocp, x, warm_start=False)
+        return extract_plan(ocp, x, report, self.name)

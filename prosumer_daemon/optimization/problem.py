@@ -170,10 +170,27 @@ class StorageBlock:
         self.constraints.append(self.soc[1:] == dyn)
 
 
-class OcpProblem:
-    """The whole-building OCP for one site and grid, in one mode ("milp" or "relaxed")."""
+@dataclass(frozen=True)
+class TrackingSpec:
+    """Steps of the grid inside accepted DSO windows (structural: a change rebuilds).
 
-    def __init__(self, site: SiteParams, grid: TimeGrid, mode: str = "milp"):
+    ``steps``: grid step indices inside a window; ``hard_tol_kw``: if set, the deviation is also
+    bounded hard by it (used to re-verify a request before accepting it).
+    """
+
+    steps: tuple[int, ...]
+    hard_tol_kw: float | None = None
+
+
+class OcpProblem:
+    """The whole-building OCP for one site and grid, in one mode ("milp" or "relaxed").
+
+    With ``tracking``, the objective gains ω₄·Δτ·(P_gtb + P_btg − P̂_fix − P)² on the window steps
+    (the paper's tracking term; piecewise-linear in the MILP) with the requested P a Parameter.
+    """
+
+    def __init__(self, site: SiteParams, grid: TimeGrid, mode: str = "milp",
+                 tracking: TrackingSpec | None = None):
         if mode not in ("milp", "relaxed"):
             raise ValueError(f"unknown OCP mode {mode!r}")
         self.site, self.grid, self.mode = site, grid, mode
@@ -211,6 +228,21 @@ class OcpProblem:
         self.ci_dt = cp.Parameter(n, name="ci_dt", nonneg=True)  # g/kWh · h
         penalties = {p.name: p for p in (self.rooms.pen_hi, self.rooms.pen_lo, self.dhw.pen_hi,
                                          self.dhw.pen_lo, self.bat.pen, self.ev.pen)}
+        self.tracking = tracking
+        self.p_track = None
+        if tracking is not None and tracking.steps:
+            idx = np.array(tracking.steps, dtype=int)
+            self.p_track = cp.Parameter(len(idx), name="p_track")
+            dev = (self.p_gtb + self.p_btg - self.p_fix)[idx] - self.p_track
+            span = 2.0 * (tracking.hard_tol_kw or 2.5)
+            wt = site.weights.w4 * grid.dt_h[idx]
+            for sign in ("pos", "neg"):
+                penalties[f"track_{sign}"] = SlackPenalty(
+                    f"track_{sign}", (len(idx),), wt, "square", span,
+                    site.solver.soc_slack_segments, pwl)
+            cons.append(dev == penalties["track_pos"].slack - penalties["track_neg"].slack)
+            if tracking.hard_tol_kw is not None:
+                cons += [dev <= tracking.hard_tol_kw, dev >= -tracking.hard_tol_kw]
         self.costs = Costs(
             emissions_g=self.ci_dt @ self.p_gtb,
             penalties=penalties,

@@ -1,0 +1,114 @@
+"""Energy bounds E↑, E↓ of the flexible assets (paper "Flexibility envelope", DESIGN §5).
+
+Two more solves with the MPC's constraints and objectives
+J↑ = Σ L_t − κ·e^{−t/ρ}·1ᵀU_t·Δτ_t (consume as early and as much as possible, PV fully curtailed)
+J↓ = Σ L_t + κ·e^{−t/ρ}·1ᵀU_t·Δτ_t (as late and little as possible, batteries discharging early,
+PV not curtailed), where L_t are the comfort and SOC penalties (exact; the continuous relaxation
+on Clarabel, as the paper), U_t the controllable powers (SH, DHW, battery and EV charge and
+discharge), t the step's start in hours from now and κ small next to w₁, w₂. Both start from the
+same measured state as the MPC (Clarabel takes no warm start, so "initialised from the optimal
+state trajectories" is the shared initial state). Built once with Parameters, like the MPC.
+
+The aggregate P is the power of all assets except uncontrolled loads: P↑ = 1ᵀU↑ (PV curtailed to
+0), P↓ = 1ᵀU↓ + P̂_pv. The relaxation may let the battery charge and discharge at once, which can
+overstate E↑ slightly (DESIGN §4). A bound that crosses the baseline's cumulative energy (possible
+with soft constraints) is clamped to the baseline and reported.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import cvxpy as cp
+import numpy as np
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan
+from prosumer_daemon.domain.timegrid import TimeGrid
+from prosumer_daemon.errors import SolverFailed
+from prosumer_daemon.optimization.inputs import OcpInputs
+from prosumer_daemon.optimization.mpc import set_parameters
+from prosumer_daemon.optimization.problem import OcpProblem
+
+CLAMP_TOL_KWH = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class EnergyBounds:
+    """Cumulative energies at the N+1 boundaries of the MPC grid (first 0) and per-step limits."""
+
+    boundary_h: np.ndarray
+    upper_kwh: np.ndarray
+    lower_kwh: np.ndarray
+    baseline_cum_kwh: np.ndarray
+    p_up_kw: np.ndarray
+    p_down_kw: np.ndarray
+    p_min_kw: np.ndarray
+    p_max_kw: np.ndarray
+    clamped_upper: tuple[int, ...]
+    clamped_lower: tuple[int, ...]
+    solve_s: float
+
+    @property
+    def clamped(self) -> bool:
+        return bool(self.clamped_upper or self.clamped_lower)
+
+
+class EnvelopeProblems:
+    """The two bound problems for one site and grid (relaxed, Clarabel)."""
+
+    def __init__(self, site: SiteParams, grid: TimeGrid):
+        s = replace(site, pv=replace(site.pv, curtailment=True))
+        self.site, self.grid = site, grid
+        self.ocp = ocp = OcpProblem(s, grid, "relaxed")
+        self.u = (ocp.rooms.p_sh + ocp.dhw.p + ocp.bat.p_ch + ocp.bat.p_ds + ocp.ev.p_ch
+                  + ocp.ev.p_ds)
+        t_h = grid.boundary_h[:-1]
+        f = site.flex
+        w = f.reward_g_per_kwh * np.exp(-t_h / f.rho_h) * grid.dt_h
+        penalties = sum(p.cost for p in ocp.costs.penalties.values()) + ocp.costs.ev_departure_g
+        self.up = cp.Problem(cp.Minimize(penalties - w @ self.u),
+                             ocp.constraints + [ocp.p_pv == 0.0])
+        self.down = cp.Problem(cp.Minimize(penalties + w @ self.u),
+                               ocp.constraints + [ocp.p_pv == ocp.p_pv_hat])
+
+    def is_dpp(self) -> bool:
+        return self.up.is_dcp(dpp=True) and self.down.is_dcp(dpp=True)
+
+    def _solve(self, prob: cp.Problem, name: str) -> np.ndarray:
+        try:
+            prob.solve(solver=cp.CLARABEL, time_limit=float(self.site.solver.time_limit_s))
+        except cp.error.SolverError as err:
+            raise SolverFailed(f"energy bound {name}: Clarabel failed: {err}") from err
+        if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or self.u.value is None:
+            raise SolverFailed(f"energy bound {name}: Clarabel returned {prob.status}")
+        return np.asarray(self.u.value, float)
+
+    def bounds(self, x: OcpInputs, plan: Plan) -> EnergyBounds:
+        """E↑/E↓ for the cycle's inputs ``x`` around the MPC's ``plan`` (same grid)."""
+        if plan.n != self.grid.n:
+            raise ValueError(f"plan has {plan.n} steps, the envelope grid {self.grid.n}")
+        t = time.perf_counter()
+        set_parameters(self.ocp, x)
+        u_up = self._solve(self.up, "E_up")
+        u_down = self._solve(self.down, "E_down")
+        dt = self.grid.dt_h
+        p_up = u_up  # PV fully curtailed
+        p_down = u_down + x.p_pv_hat_kw
+        zero = np.zeros(1)
+        upper = np.concatenate([zero, np.cumsum(p_up * dt)])
+        lower = np.concatenate([zero, np.cumsum(p_down * dt)])
+        base = np.concatenate([zero, np.cumsum(plan.p_flex_kw * dt)])
+        up_bad = tuple(int(k) for k in np.flatnonzero(upper < base - CLAMP_TOL_KWH))
+        lo_bad = tuple(int(k) for k in np.flatnonzero(lower > base + CLAMP_TOL_KWH))
+        upper, lower = np.maximum(upper, base), np.minimum(lower, base)
+        s, ev = self.site, self.site.ev
+        p_max = (s.space_heating.p_max_kw + s.dhw.p_max_kw + s.battery.p_ch_max_kw
+                 + ev.p_ch_max_kw * x.ev_avail)
+        p_min = -s.battery.p_ds_max_kw - ev.p_ds_max_kw * x.ev_avail + x.p_pv_hat_kw
+        return EnergyBounds(
+            boundary_h=self.grid.boundary_h, upper_kwh=upper, lower_kwh=lower,
+            baseline_cum_kwh=base, p_up_kw=p_up, p_down_kw=p_down, p_min_kw=p_min,
+            p_max_kw=p_max, clamped_upper=up_bad, clamped_lower=lo_bad,
+            solve_s=time.perf_counter() - t)

@@ -1,0 +1,94 @@
+"""Tracking of accepted DSO windows in the MPC, and the energy bounds E↑/E↓."""
+
+from datetime import datetime, timedelta
+
+import numpy as np
+import pytest
+from factories import UTC, forecasts, site, state
+from test_ocp import check_balance_and_limits, evening_forecasts
+
+from prosumer_daemon.domain.timegrid import TimeGrid
+from prosumer_daemon.errors import SolveError
+from prosumer_daemon.optimization.envelope import EnvelopeProblems
+from prosumer_daemon.optimization.inputs import prepare_inputs
+from prosumer_daemon.optimization.mpc import (
+    MpcController,
+    TrackingWindow,
+    refine_grid,
+    tracking_steps,
+)
+
+T0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
+
+
+def test_refine_grid_puts_boundaries_at_window_edges():
+    g = TimeGrid.inequidistant()
+    w = TrackingWindow(T0 + timedelta(hours=4, minutes=15), T0 + timedelta(hours=13, minutes=30),
+                       0.0)
+    r = refine_grid(g, T0, [w])
+    assert r.horizon_h == 24.0 and all(m % 15 == 0 for m in r.step_minutes)
+    edges = set(np.round(r.boundary_h, 6))
+    assert 4.25 in edges and 13.5 in edges
+    steps, power = tracking_steps(r, T0, [w])
+    covered = sum(r.dt_h[k] for k in steps)
+    assert covered == pytest.approx(9.25) and np.all(power == 0.0)
+    with pytest.raises(ValueError, match="15-min"):
+        refine_grid(g, T0, [TrackingWindow(T0 + timedelta(minutes=7), T0 + timedelta(hours=1),
+                                           0.0)])
+
+
+def test_mpc_tracks_a_zero_kw_window():
+    s = site()
+    ctl = MpcController(s)
+    fc = evening_forecasts()
+    start, end = T0 + timedelta(hours=4), T0 + timedelta(hours=10)
+    free = ctl.make_step(state(s, soc_ev=30, ev_connected=True), fc)
+    ctl.set_windows([TrackingWindow(start, end, 0.0, "r1")])
+    plan = ctl.make_step(state(s, soc_ev=30, ev_connected=True), fc)
+    check_balance_and_limits(plan, s)
+    inside = [k for k, t in enumerate(plan.starts_utc) if start <= t < end]
+    assert inside
+    assert np.max(np.abs(plan.p_flex_kw[inside])) < 0.3
+    # without the request the building would not sit at 0 kW then
+    free_inside = [k for k, t in enumerate(free.starts_utc) if start <= t < end]
+    assert np.max(np.abs(free.p_flex_kw[free_inside])) > 0.5
+    # the same structure on the next call: no rebuild
+    builds = ctl.builds
+    ctl.make_step(state(s, soc_ev=30, ev_connected=True), fc)
+    assert ctl.builds == builds
+
+
+def test_verify_rejects_what_the_building_cannot_hold():
+    s = site()
+    ctl = MpcController(s)
+    fc = evening_forecasts()
+    st = state(s, soc_ev=30, ev_connected=True)
+    w = TrackingWindow(T0 + timedelta(hours=2), T0 + timedelta(hours=4), 40.0)  # > every limit
+    with pytest.raises(SolveError):
+        ctl.verify(st, fc, w, 0.5)
+    ok = ctl.verify(st, fc, TrackingWindow(T0 + timedelta(hours=2), T0 + timedelta(hours=4),
+                                           2.0), 0.5)
+    inside = [k for k, t in enumerate(ok.starts_utc)
+              if T0 + timedelta(hours=2) <= t < T0 + timedelta(hours=4)]
+    assert np.all(np.abs(ok.p_flex_kw[inside] - 2.0) <= 0.5 + 1e-6)
+
+
+@pytest.mark.parametrize("hour", [3, 14])
+def test_energy_bounds_contain_the_mpc_trajectory(hour):
+    s = site()
+    ctl = MpcController(s)
+    t0 = datetime(2021, 11, 15, hour, tzinfo=UTC)
+    conn = np.r_[np.ones(30), np.zeros(66)]
+    fc = forecasts(t0, connected=conn, draws=np.tile([0.0, 10.0, 0.0, 0.0], 24))
+    st = state(s, soc_ev=40, ev_connected=True)
+    plan = ctl.make_step(st, fc)
+    env = EnvelopeProblems(s, ctl.grid)
+    assert env.is_dpp()
+    b = env.bounds(prepare_inputs(s, ctl.grid, st, fc), plan)
+    assert np.all(b.lower_kwh <= b.baseline_cum_kwh + 1e-6)
+    assert np.all(b.baseline_cum_kwh <= b.upper_kwh + 1e-6)
+    assert np.all(b.lower_kwh <= b.upper_kwh + 1e-9)
+    assert b.upper_kwh[0] == b.lower_kwh[0] == 0.0
+    assert np.all(b.p_min_kw <= b.p_down_kw + 1e-5) and np.all(b.p_up_kw <= b.p_max_kw + 1e-5)
+    # the bounds are really apart: hours of flexibility
+    assert b.upper_kwh[4] - b.lower_kwh[4] > 5.0
