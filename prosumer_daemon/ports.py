@@ -1,0 +1,132 @@
+"""Ports: the protocols the core uses to reach the outside world. Adapters implement them; only
+the composition root (``app.py``) wires an adapter to a port. Plain typing, no IO here.
+
+Values crossing a port are in the canonical units of DESIGN §3 (kW, kWh, °C, %, UTC datetimes);
+adapters convert (scale, word order, engineering units) at the edge.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Protocol, runtime_checkable
+
+
+class Clock(Protocol):
+    """Time source; tests move it."""
+
+    def now_utc(self) -> datetime: ...
+
+
+# --- field devices (PLCs over OPC UA or Modbus) ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PointStatus:
+    """The outcome for one logical point of a write or read. ``ok`` False carries ``error``."""
+
+    point: str
+    ok: bool
+    value: float | bool | int | None = None
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class WriteResult:
+    """A batch write with read-back: per-point status; ``verified`` when every written point read
+    back equal (float32 comparison for REAL points)."""
+
+    statuses: tuple[PointStatus, ...]
+    verified: bool
+    duration_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return all(s.ok for s in self.statuses) and self.verified
+
+
+@runtime_checkable
+class FieldDevice(Protocol):
+    """One PLC or inverter, addressed by logical point names from a YAML point map."""
+
+    name: str
+
+    async def connect(self) -> None: ...
+
+    async def close(self) -> None: ...
+
+    async def read(self, points: Sequence[str]) -> dict[str, PointStatus]: ...
+
+    async def write(self, values: Mapping[str, float | bool | int]) -> WriteResult:
+        """Write all values as one batch (typed, no timestamps), then read back and compare."""
+        ...
+
+    @property
+    def connected(self) -> bool: ...
+
+
+# --- historian and audit store ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One signal's latest value with its time; ``problem`` says why it was rejected, if so."""
+
+    signal: str
+    t_utc: datetime | None
+    value: float | None
+    problem: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.problem and self.value is not None
+
+
+class Historian(Protocol):
+    """Measurements from the building's SQL historian, by logical signal name."""
+
+    def latest(self, signals: Sequence[str], now_utc: datetime) -> dict[str, Sample]: ...
+
+    def history(self, signal: str, start_utc: datetime, end_utc: datetime
+                ) -> list[tuple[datetime, float]]: ...
+
+
+@dataclass(frozen=True)
+class AuditRecord:
+    """One cycle as recorded: ids, times, and JSON-serialisable payloads."""
+
+    cycle_id: str
+    t_utc: datetime
+    payload: dict = field(default_factory=dict)
+
+
+class AuditStore(Protocol):
+    """Append-only store of cycle records that survives restarts."""
+
+    def append(self, record: AuditRecord) -> None: ...
+
+    def last(self, n: int = 1) -> list[AuditRecord]: ...
+
+
+# --- DSO channel ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Incoming:
+    """A raw message from the DSO as received (bytes or text), with where it came from."""
+
+    source: str
+    raw: bytes
+    received_utc: datetime
+    meta: dict = field(default_factory=dict)
+
+
+class FlexChannel(Protocol):
+    """How envelopes go out to the DSO and requests come in (file folder, HTTP API, …)."""
+
+    def receive(self) -> list[Incoming]: ...
+
+    def publish(self, message: dict) -> None: ...
+
+    def reply(self, incoming: Incoming, message: dict) -> None: ...
