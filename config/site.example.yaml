@@ -31,8 +31,9 @@ model_dt_min: 15               # base step [min] of the model coefficients; must
 #               cross midnight (write two rules). When rules overlap, the later one wins.
 #   exceptions: list of {from, to, band} with local date-times "YYYY-MM-DDTHH:MM" (end
 #               exclusive); an exception wins over every weekly rule.
-#   plan_margin_k: the MPC plans above lo + m (never above hi): a back-off against forecast
-#               and model errors; comfort is judged against [lo, hi]. Default 0.
+#   plan_margin_k / plan_margin_hi_k: the MPC plans inside [lo + m, hi − m_hi] (kept ≥ 0.5 K
+#               wide, never outside [lo, hi]): a back-off against forecast and model errors;
+#               comfort is judged against [lo, hi]. Default 0.
 # Paper: the unit's comfort zone is 22–23 °C, relaxed to 21–25 °C from 8 am to 8 pm (occupants
 # are likely absent). The three rooms share it through the YAML anchor &umar_comfort.
 
@@ -97,8 +98,9 @@ dhw:                           # domestic hot water: 300 L tank, on/off heat pum
     default: [45.0, 60.0]
     weekly:                    # Legionella: 59–60 °C on Sunday morning 4–6 am (paper)
       - {days: [sun], from: "04:00", to: "06:00", band: [59.0, 60.0]}
-    plan_margin_k: 7.0         # plan ≥ 52 °C: a big unforecast draw (65 L ≈ −6.5 K in 15 min)
+    plan_margin_k: 9.0         # plan ≥ 54 °C: a big unforecast draw (90 L ≈ −10 K in 15 min)
                                # must not take the tank below 45 °C
+    plan_margin_hi_k: 1.5      # plan ≤ 58.5 °C: one on-step adds ≈ 2 K, the model is not exact
 
 battery:                       # stationary Li-ion battery (paper: 17.5 kWh, ±5 kW)
   capacity_kwh: 17.5

@@ -199,6 +199,7 @@ class BandScheduleConfig(_Strict):
     weekly: list[WeeklyRuleConfig] = []
     exceptions: list[ExceptionConfig] = []
     plan_margin_k: NonNegative = 0.0
+    plan_margin_hi_k: NonNegative = 0.0
 
 
 class RoomModelConfig(_Strict):
@@ -451,7 +452,8 @@ def _schedule(cfg: BandScheduleConfig) -> BandSchedule:
         )
         for e in cfg.exceptions
     )
-    return BandSchedule(cfg.default[0], cfg.default[1], rules, exceptions, cfg.plan_margin_k)
+    return BandSchedule(cfg.default[0], cfg.default[1], rules, exceptions, cfg.plan_margin_k,
+                        cfg.plan_margin_hi_k)
 
 
 def _room(cfg: RoomConfig) -> RoomParams:

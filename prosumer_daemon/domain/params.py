@@ -46,6 +46,7 @@ class BandSchedule:
     rules: tuple[BandRule, ...] = ()
     exceptions: tuple[BandException, ...] = ()
     plan_margin_k: float = 0.0  # the MPC plans above lo + m (back-off, see optimization.inputs)
+    plan_margin_hi_k: float = 0.0  # … and below hi − m_hi
 
 
 @dataclass(frozen=True)

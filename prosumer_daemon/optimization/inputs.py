@@ -50,15 +50,16 @@ MIN_PLAN_WIDTH_K = 0.5
 
 
 def planning_band(schedule: BandSchedule, times, tz: str) -> tuple[np.ndarray, np.ndarray]:
-    """The band the MPC plans in: the lower bound raised by the schedule's ``plan_margin_k``, but
-    never closer than ``MIN_PLAN_WIDTH_K`` to the upper bound (nor below the true lower bound). A
-    back-off against forecast and model errors on the side that hurts (a cold room, a tank too
-    cold for a shower); the plant is judged against the true band."""
+    """The band the MPC plans in, a back-off against forecast and model errors: the upper bound
+    lowered by ``plan_margin_hi_k`` (not below the band's middle), then the lower bound raised by
+    ``plan_margin_k`` but kept ``MIN_PLAN_WIDTH_K`` below that (and never below the true lower
+    bound). The plant is judged against the true band."""
     lo, hi = bands_at(schedule, times, tz)
-    m = schedule.plan_margin_k
-    if m <= 0:
+    if schedule.plan_margin_k <= 0 and schedule.plan_margin_hi_k <= 0:
         return lo, hi
-    return np.maximum(np.minimum(lo + m, hi - MIN_PLAN_WIDTH_K), lo), hi
+    hi_p = np.maximum(hi - schedule.plan_margin_hi_k, 0.5 * (lo + hi))
+    lo_p = np.maximum(np.minimum(lo + schedule.plan_margin_k, hi_p - MIN_PLAN_WIDTH_K), lo)
+    return lo_p, hi_p
 
 
 def _finite(name: str, value: float) -> float:
