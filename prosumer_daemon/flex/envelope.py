@@ -1,0 +1,113 @@
+"""The flexibility envelope on the DSO's 15-min grid, from the MPC plan and the energy bounds.
+
+The bounds come on the MPC's (inequidistant) grid; cumulative energy is piecewise-linear within a
+coarse step (constant power), so interpolating it onto the quarter hours is exact (DESIGN §5).
+The baseline per quarter hour is the plan's aggregate power of the coarse step holding it; the
+per-step power limits come from the base-grid forecasts (EV presence, PV) and device maxima.
+Pure: builds the ``FlexEnvelope`` message and the ``Bands`` the request validation uses.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+import numpy as np
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan
+from prosumer_daemon.domain.signals import Forecasts
+from prosumer_daemon.flex.bands import Bands, compute_bands, grid_form, interpolate_cumulative
+from prosumer_daemon.flex.messages import FlexEnvelope
+from prosumer_daemon.optimization.envelope import EnergyBounds
+
+RESOLUTION = timedelta(minutes=15)
+POWER_LEVEL_STEP_KW = 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class Envelope:
+    """An envelope as the building keeps it: the message plus the arrays behind it."""
+
+    message: FlexEnvelope
+    bands: Bands
+    t0_utc: datetime
+    baseline_kw: np.ndarray
+    p_min_kw: np.ndarray
+    p_max_kw: np.ndarray
+    upper_kwh: np.ndarray
+    lower_kwh: np.ndarray
+    baseline_cum_kwh: np.ndarray
+
+    @property
+    def id(self) -> uuid.UUID:
+        return self.message.envelope_id
+
+    @property
+    def valid_until(self) -> datetime:
+        return self.message.valid_until
+
+    @property
+    def n(self) -> int:
+        return len(self.baseline_kw)
+
+    def index_of(self, t: datetime) -> int | None:
+        """Boundary index of ``t`` on the 15-min grid, or None if not on it / outside."""
+        k = (t - self.t0_utc) / RESOLUTION
+        if abs(k - round(k)) > 1e-9 or not 0 <= round(k) <= self.n:
+            return None
+        return int(round(k))
+
+
+def quarter_hour_limits(site: SiteParams, fc: Forecasts, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-quarter-hour aggregate power limits [kW]: every flexible load at its maximum with PV
+    curtailed to 0, and every store discharging at its maximum with PV producing."""
+    conn = np.clip(np.asarray(fc.ev_connected[:n], float), 0.0, 1.0)
+    ev, bat = site.ev, site.battery
+    p_max = (site.space_heating.p_max_kw + site.dhw.p_max_kw + bat.p_ch_max_kw
+             + ev.p_ch_max_kw * conn)
+    p_min = -bat.p_ds_max_kw - ev.p_ds_max_kw * conn + np.minimum(fc.p_pv_kw[:n], 0.0)
+    return p_min, p_max
+
+
+def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBounds,
+                   fc: Forecasts, sequence: int, *, accepted: tuple[uuid.UUID, ...] = (),
+                   now_utc: datetime | None = None) -> Envelope:
+    """The envelope of this cycle (``bounds`` computed around ``plan``, on the plan's grid)."""
+    t0 = plan.t0_utc
+    n = int(round(float(np.sum(plan.dt_h)) / 0.25))
+    fine_h = np.arange(n + 1) * 0.25
+    upper = interpolate_cumulative(bounds.boundary_h, bounds.upper_kwh, fine_h)
+    lower = interpolate_cumulative(bounds.boundary_h, bounds.lower_kwh, fine_h)
+    base_cum = interpolate_cumulative(bounds.boundary_h, bounds.baseline_cum_kwh, fine_h)
+    upper[0] = lower[0] = base_cum[0] = 0.0
+    dt = np.full(n, 0.25)
+    baseline = np.diff(base_cum) / dt
+    p_min, p_max = quarter_hour_limits(site, fc, n)
+    # the baseline itself is feasible: widen a limit that a rounding error puts past it
+    p_min, p_max = np.minimum(p_min, baseline), np.maximum(p_max, baseline)
+    bands = compute_bands(upper, lower, base_cum, p_min, p_max, dt)
+    levels = np.arange(np.floor(p_min.min()), np.ceil(p_max.max()) + POWER_LEVEL_STEP_KW / 2,
+                       POWER_LEVEL_STEP_KW)
+    grid = grid_form(bands, levels)
+    clamped = sorted(set(bounds.clamped_upper) | set(bounds.clamped_lower))
+    fine_clamped = sorted({int(round(bounds.boundary_h[k] / 0.25)) for k in clamped})
+    msg = FlexEnvelope(
+        sent_at=now_utc or t0, site_id=site_id, envelope_id=uuid.uuid4(), sequence=sequence,
+        valid_from=t0, valid_until=t0 + timedelta(minutes=site.flex.envelope_validity_min),
+        resolution=RESOLUTION, min_lead_time=timedelta(minutes=site.flex.min_lead_time_min),
+        trajectory_independent=False,
+        steps=[{"start": t0 + k * RESOLUTION, "dt_h": 0.25} for k in range(n)],
+        baseline_kw=[float(v) for v in baseline],
+        energy_bounds={"upper_kwh": [float(v) for v in upper],
+                       "lower_kwh": [float(v) for v in lower]},
+        power_limits_kw={"min": [float(v) for v in p_min], "max": [float(v) for v in p_max]},
+        bands=[[(float(lo), float(hi)) for lo, hi in row] for row in bands.bands],
+        grid={"power_levels_kw": [float(v) for v in levels],
+              "max_duration_steps": grid.astype(int).tolist()},
+        bounds_clamped={"clamped": bool(fine_clamped), "boundaries": fine_clamped},
+        accepted_requests=list(accepted),
+    )
+    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=baseline, p_min_kw=p_min,
+                    p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base_cum)

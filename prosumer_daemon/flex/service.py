@@ -1,0 +1,333 @@
+"""DSO requests: validation, lifecycle, tracking windows and settlement (DESIGN §5). Pure state.
+
+Validation order (issue 4): schema (``parse_message``) → idempotency by (request_id, revision) →
+envelope known and not expired → 15-min alignment, horizon and minimum lead time → power within
+the limits → τe − τs ≤ f(τs, P) → no overlap with an accepted request → re-verification by an MPC
+solve with the request as a hard constraint (a callback, so this module stays free of solvers).
+
+Lifecycle of an accepted request: SCHEDULED → STARTED → SUCCEEDED / PARTIALLY_SUCCEEDED (measured
+inside the tolerance on all / some intervals) or ABORTED (the building stopped tracking, e.g. a
+fallback) or REVOKED (by the DSO). After the window plus the rebound horizon a FlexDeliveryReport
+settles it per 15 min against the baseline committed at acceptance. A higher revision replaces an
+earlier one after passing the same checks; nothing accepted is dropped by a bad message.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+
+import numpy as np
+
+from prosumer_daemon.domain.params import FlexParams
+from prosumer_daemon.errors import InputError
+from prosumer_daemon.flex.bands import band, duration_steps
+from prosumer_daemon.flex.envelope import RESOLUTION, Envelope
+from prosumer_daemon.flex.messages import (
+    FlexActivationStatus,
+    FlexDeliveryReport,
+    FlexRequest,
+    FlexRequestResponse,
+    FlexRequestRevocation,
+    parse_message,
+)
+
+TOL_KW = 1e-6  # slack on band edges for powers rounded in JSON
+
+# verify(window_start, window_end, power_kw, tolerance_kw) -> None if the building can hold it,
+# else a human reason (LOCAL_CONSTRAINT)
+Verifier = Callable[[datetime, datetime, float, float], str | None]
+
+
+@dataclass
+class Commitment:
+    """An accepted request and what happened to it."""
+
+    request: FlexRequest
+    tolerance_kw: float
+    baseline_kw: np.ndarray  # committed per 15 min over window + rebound horizon
+    envelope_id: uuid.UUID
+    state: str = "SCHEDULED"
+    measured: dict[datetime, float] = field(default_factory=dict)
+    reported: bool = False
+    abort_reason: str = ""
+
+    @property
+    def start(self) -> datetime:
+        return self.request.window_start
+
+    @property
+    def end(self) -> datetime:
+        return self.request.window_end
+
+    @property
+    def key(self) -> uuid.UUID:
+        return self.request.request_id
+
+
+class FlexService:
+    """Holds the latest envelopes and the requests of one site; returns messages to send."""
+
+    def __init__(self, site_id: str, flex: FlexParams, verify: Verifier | None = None,
+                 keep_envelopes: int = 8):
+        self.site_id = site_id
+        self.flex = flex
+        self.verify = verify
+        self.envelopes: list[Envelope] = []
+        self.keep = keep_envelopes
+        self.responses: dict[tuple[uuid.UUID, int], tuple[FlexRequest, FlexRequestResponse]] = {}
+        self.commitments: dict[uuid.UUID, Commitment] = {}
+        self.outbox: list = []
+
+    # --- envelopes -----------------------------------------------------------------------------
+    def publish(self, env: Envelope) -> None:
+        self.envelopes.append(env)
+        del self.envelopes[: -self.keep]
+
+    @property
+    def latest(self) -> Envelope | None:
+        return self.envelopes[-1] if self.envelopes else None
+
+    def next_sequence(self) -> int:
+        return (self.latest.message.sequence + 1) if self.latest else 1
+
+    # --- requests --------------------------------------------------------------------------------
+    def _reply(self, req: FlexRequest, now: datetime, result: str, code: str | None = None,
+               reason: str = "", env: Envelope | None = None, feasible: dict | None = None,
+               committed: np.ndarray | None = None, store: bool = True) -> FlexRequestResponse:
+        resp = FlexRequestResponse(
+            sent_at=now, site_id=self.site_id, request_id=req.request_id, revision=req.revision,
+            result=result, reason_code=code, reason=reason,
+            envelope_id=env.id if env else None,
+            envelope_sequence=env.message.sequence if env else None, feasible=feasible,
+            committed_baseline_kw=None if committed is None else [float(v) for v in committed])
+        if store:
+            self.responses[(req.request_id, req.revision)] = (req, resp)
+        self.outbox.append(resp)
+        return resp
+
+    def _feasible(self, env: Envelope, i: int, n_steps: int, power: float) -> dict:
+        steps = duration_steps(env.bands, i, power, tol_kw=TOL_KW)
+        want = max(1, min(n_steps, len(env.bands.bands[i]) if i < env.n else 1))
+        b = band(env.bands, i, want) if i < env.n and env.bands.bands[i] else None
+        out = {"start": env.t0_utc + i * RESOLUTION, "max_duration_steps": steps,
+               "max_duration_h": steps * 0.25}
+        if b is not None:
+            out.update(band_steps=want, power_lo_kw=b[0], power_hi_kw=b[1])
+        return out
+
+    def handle(self, raw, now: datetime) -> FlexRequestResponse | FlexActivationStatus | None:
+        """Handle one raw message from the DSO. A malformed one is answered MALFORMED when it
+        names a request, else raises InputError with the reason (the channel files it aside)."""
+        try:
+            msg = parse_message(raw)
+        except InputError as err:
+            rid = _request_id_of(raw)
+            if rid is None:
+                raise
+            return self._reply(_stub(rid, self.site_id, now), now, "REJECTED", "MALFORMED",
+                               str(err)[:2000], store=False)
+        if isinstance(msg, FlexRequest):
+            return self.request(msg, now)
+        if isinstance(msg, FlexRequestRevocation):
+            return self.revoke(msg, now)
+        raise InputError(f"{msg.type} is not a message the building accepts from the DSO")
+
+    def request(self, req: FlexRequest, now: datetime) -> FlexRequestResponse:
+        if req.site_id != self.site_id:
+            return self._reply(req, now, "REJECTED", "WRONG_SITE",
+                               f"request for site {req.site_id!r}; this is {self.site_id!r}")
+        known = self.responses.get((req.request_id, req.revision))
+        if known is not None:
+            prev, resp = known
+            if _same(prev, req):
+                self.outbox.append(resp)
+                return resp  # idempotent repeat
+            return FlexRequestResponse(
+                sent_at=now, site_id=self.site_id, request_id=req.request_id,
+                revision=req.revision, result="REJECTED", reason_code="DUPLICATE_CONFLICT",
+                reason=f"revision {req.revision} was already received with other content")
+        newest = max((r for (i, r) in self.responses if i == req.request_id), default=0)
+        if req.revision < newest:
+            return self._reply(req, now, "REJECTED", "DUPLICATE_CONFLICT",
+                               f"revision {req.revision} is older than revision {newest}")
+        env = self._envelope_for(req)
+        if env is None:
+            return self._reply(req, now, "REJECTED", "ENVELOPE_UNKNOWN",
+                               "no envelope published" if not self.envelopes else
+                               f"envelope {req.envelope_id} is not known")
+        if now > env.valid_until:
+            return self._reply(req, now, "REJECTED", "ENVELOPE_EXPIRED",
+                               f"envelope {env.id} expired at {env.valid_until.isoformat()}",
+                               env)
+        i, j = env.index_of(req.window_start), env.index_of(req.window_end)
+        if _off_grid(req.window_start) or _off_grid(req.window_end):
+            return self._reply(req, now, "REJECTED", "NOT_ALIGNED",
+                               "window start and end must be on the quarter hour", env)
+        if i is None or j is None or j <= i:
+            return self._reply(req, now, "REJECTED", "OUTSIDE_HORIZON",
+                               f"the window must lie within {env.t0_utc.isoformat()} … "
+                               f"{(env.t0_utc + env.n * RESOLUTION).isoformat()}", env)
+        lead = timedelta(minutes=self.flex.min_lead_time_min)
+        if req.window_start < now + lead:
+            return self._reply(req, now, "REJECTED", "LEAD_TIME_TOO_SHORT",
+                               f"window starts {req.window_start.isoformat()}; the earliest is "
+                               f"{(now + lead).isoformat()}", env)
+        p, n_steps = req.power_kw, j - i
+        lo, hi = env.p_min_kw[i:j], env.p_max_kw[i:j]
+        if np.any(p < lo - TOL_KW) or np.any(p > hi + TOL_KW):
+            return self._reply(req, now, "REJECTED", "POWER_LIMIT",
+                               f"{p:g} kW is outside the power limits "
+                               f"[{lo.max():.2f}, {hi.min():.2f}] kW over the window", env,
+                               self._feasible(env, i, n_steps, p))
+        f = duration_steps(env.bands, i, p, tol_kw=TOL_KW)
+        if n_steps > f:
+            return self._reply(req, now, "REJECTED", "OUTSIDE_ENVELOPE",
+                               f"{p:g} kW can be held {f * 0.25:g} h from "
+                               f"{req.window_start.isoformat()}; {n_steps * 0.25:g} h asked", env,
+                               self._feasible(env, i, n_steps, p))
+        for c in self.commitments.values():
+            if (c.key != req.request_id and c.state in ("SCHEDULED", "STARTED")
+                    and req.window_start < c.end and c.start < req.window_end):
+                return self._reply(req, now, "REJECTED", "OVERLAPS_ACTIVE_REQUEST",
+                                   f"overlaps request {c.key} ({c.start.isoformat()} … "
+                                   f"{c.end.isoformat()})", env)
+        tol = req.tolerance_kw if req.tolerance_kw is not None else self.flex.tolerance_kw
+        if self.verify is not None:
+            problem = self.verify(req.window_start, req.window_end, p, tol)
+            if problem:
+                return self._reply(req, now, "REJECTED", "LOCAL_CONSTRAINT", problem, env,
+                                   self._feasible(env, i, n_steps, p))
+        rebound = int(round(self.flex.rebound_horizon_h * 4))
+        k_end = min(j + rebound, env.n)
+        committed = env.baseline_kw[i:k_end]
+        self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id)
+        resp = self._reply(req, now, "ACCEPTED", None,
+                           f"accepted: hold {p:g} kW ± {tol:g} kW", env, committed=committed)
+        self._status(self.commitments[req.request_id], now, "SCHEDULED")
+        return resp
+
+    def revoke(self, rev: FlexRequestRevocation, now: datetime) -> FlexActivationStatus:
+        c = self.commitments.get(rev.request_id)
+        if c is None or c.state not in ("SCHEDULED", "STARTED"):
+            state = "unknown" if c is None else c.state
+            raise InputError(f"request {rev.request_id} cannot be revoked: {state}")
+        return self._status(c, now, "REVOKED", rev.reason or "revoked by the DSO")
+
+    def _envelope_for(self, req: FlexRequest) -> Envelope | None:
+        if req.envelope_id is None:
+            return self.latest
+        return next((e for e in self.envelopes if e.id == req.envelope_id), None)
+
+    # --- lifecycle -------------------------------------------------------------------------------
+    def _status(self, c: Commitment, now: datetime, state: str, reason: str = ""
+                ) -> FlexActivationStatus:
+        c.state = state
+        last = None
+        if c.measured:
+            t = max(c.measured)
+            last = {"start": t, "target_kw": c.request.power_kw, "measured_kw": c.measured[t]}
+        st = FlexActivationStatus(sent_at=now, site_id=self.site_id, request_id=c.key,
+                                  revision=c.request.revision, status=state, status_time=now,
+                                  reason=reason, last_interval=last)
+        self.outbox.append(st)
+        return st
+
+    def windows(self) -> list[tuple[datetime, datetime, float, str]]:
+        """The windows the MPC must track: (start, end, power, request id)."""
+        return [(c.start, c.end, c.request.power_kw, str(c.key))
+                for c in self.commitments.values() if c.state in ("SCHEDULED", "STARTED")]
+
+    def abort(self, now: datetime, reason: str) -> None:
+        """The building stopped tracking (e.g. it fell back to local control)."""
+        for c in self.commitments.values():
+            if c.state == "STARTED":
+                self._status(c, now, "ABORTED", reason)
+
+    def record(self, start: datetime, p_flex_kw: float, now: datetime) -> None:
+        """The measured aggregate power of the quarter hour starting at ``start``."""
+        for c in self.commitments.values():
+            rebound_end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
+            if c.start <= start < rebound_end and c.state != "REVOKED":
+                c.measured[start] = float(p_flex_kw)
+        self.tick(now)
+
+    def tick(self, now: datetime) -> None:
+        for c in self.commitments.values():
+            if c.state == "SCHEDULED" and now >= c.start:
+                self._status(c, now, "STARTED")
+            if c.state == "STARTED" and now >= c.end:
+                inside = [abs(v - c.request.power_kw) <= c.tolerance_kw + TOL_KW
+                          for t, v in c.measured.items() if c.start <= t < c.end]
+                state = ("SUCCEEDED" if inside and all(inside) else
+                         "PARTIALLY_SUCCEEDED" if any(inside) else "ABORTED")
+                self._status(c, now, state, "" if state != "ABORTED" else "no interval held")
+            end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
+            if (not c.reported and c.state in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")
+                    and now >= end):
+                self.outbox.append(self.delivery_report(c, now))
+                c.reported = True
+
+    def delivery_report(self, c: Commitment, now: datetime) -> FlexDeliveryReport:
+        p, tol = c.request.power_kw, c.tolerance_kw
+        n_win = int(round((c.end - c.start) / RESOLUTION))
+        intervals, rebound = [], []
+        for k, base in enumerate(c.baseline_kw):
+            t = c.start + k * RESOLUTION
+            meas = c.measured.get(t)
+            quality = "DIRECT_READ" if meas is not None else "MISSING"
+            m = float(meas) if meas is not None else float(base)
+            if k < n_win:
+                intervals.append({"start": t, "baseline_kw": float(base), "requested_kw": p,
+                                  "measured_kw": m, "delivered_kw": m - float(base),
+                                  "deficiency_kw": max(0.0, abs(p - m) - tol),
+                                  "quality": quality})
+            else:
+                rebound.append({"start": t, "baseline_kw": float(base), "requested_kw": float(base),
+                                "measured_kw": m, "delivered_kw": m - float(base),
+                                "deficiency_kw": 0.0, "quality": quality})
+        req_kwh = sum((x["requested_kw"] - x["baseline_kw"]) * 0.25 for x in intervals)
+        del_kwh = sum(x["delivered_kw"] * 0.25 for x in intervals)
+        summary = {
+            "requested_kwh": req_kwh, "delivered_kwh": del_kwh,
+            "deficiency_kwh": sum(x["deficiency_kw"] * 0.25 for x in intervals),
+            "rebound_kwh": sum(max(x["delivered_kw"], 0.0) * 0.25 for x in rebound),
+            "performance_ratio": (del_kwh / req_kwh) if abs(req_kwh) > 1e-9 else None,
+        }
+        return FlexDeliveryReport(sent_at=now, site_id=self.site_id, request_id=c.key,
+                                  revision=c.request.revision, envelope_id=c.envelope_id,
+                                  resolution=RESOLUTION, intervals=intervals,
+                                  rebound_intervals=rebound, summary=summary)
+
+    def drain(self) -> list:
+        out, self.outbox = self.outbox, []
+        return out
+
+
+def _off_grid(t: datetime) -> bool:
+    return bool(t.minute % 15 or t.second or t.microsecond)
+
+
+def _same(a: FlexRequest, b: FlexRequest) -> bool:
+    skip = {"message_id", "sent_at"}
+    return a.model_dump(exclude=skip) == b.model_dump(exclude=skip)
+
+
+def _request_id_of(raw) -> uuid.UUID | None:
+    """The request id of a malformed request, if one can be read, to answer MALFORMED."""
+    import json
+
+    try:
+        data = raw if isinstance(raw, dict) else json.loads(raw)
+        return uuid.UUID(str(data["request_id"])) if data.get("type") == "FlexRequest" else None
+    except (ValueError, TypeError, KeyError, AttributeError):
+        return None
+
+
+def _stub(rid: uuid.UUID, site_id: str, now: datetime) -> FlexRequest:
+    """A placeholder request to answer a malformed one (revision 1, empty window)."""
+    return FlexRequest.model_construct(request_id=rid, revision=1, site_id=site_id,
+                                       window_start=now, window_end=now + RESOLUTION,
+                                       power_kw=0.0, sent_at=now)

@@ -1,0 +1,186 @@
+"""Request validation order, idempotency, lifecycle and settlement of the FlexService."""
+
+import uuid
+from datetime import UTC, datetime, timedelta
+
+import numpy as np
+import pytest
+
+from prosumer_daemon.domain.params import FlexParams
+from prosumer_daemon.errors import InputError
+from prosumer_daemon.flex.bands import compute_bands
+from prosumer_daemon.flex.envelope import Envelope
+from prosumer_daemon.flex.messages import FlexEnvelope, FlexRequest
+from prosumer_daemon.flex.service import FlexService
+
+T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
+N = 96
+SITE = "ch-umar"
+
+
+def make_envelope(t0=T0, p_min=-10.0, p_max=10.0, flex_kwh=6.0) -> Envelope:
+    """Baseline 1 kW; the bounds allow ±flex_kwh around the baseline's cumulative energy."""
+    dt = np.full(N, 0.25)
+    base = np.concatenate([[0.0], np.cumsum(np.ones(N) * dt)])
+    ramp = np.minimum(np.arange(N + 1) * 0.25 * 20.0, flex_kwh)  # bounds open up quickly
+    upper, lower = base + ramp, base - ramp
+    pmin, pmax = np.full(N, p_min), np.full(N, p_max)
+    bands = compute_bands(upper, lower, base, pmin, pmax, dt)
+    msg = FlexEnvelope(
+        sent_at=t0, site_id=SITE, envelope_id=uuid.uuid4(), sequence=1, valid_from=t0,
+        valid_until=t0 + timedelta(minutes=30), resolution=timedelta(minutes=15),
+        steps=[{"start": t0 + k * timedelta(minutes=15), "dt_h": 0.25} for k in range(N)],
+        baseline_kw=[1.0] * N, energy_bounds={"upper_kwh": list(upper), "lower_kwh": list(lower)},
+        power_limits_kw={"min": list(pmin), "max": list(pmax)},
+        bands=[[tuple(b) for b in row] for row in bands.bands])
+    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=np.ones(N), p_min_kw=pmin,
+                    p_max_kw=pmax, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base)
+
+
+def req(start_h=6.5, hours=2.0, power=0.0, rid=None, revision=1, **kw) -> dict:
+    start = T0 + timedelta(hours=start_h)
+    d = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": T0.isoformat(),
+         "site_id": SITE, "request_id": str(rid or uuid.uuid4()), "revision": revision,
+         "window_start": start.isoformat(), "window_end": (start + timedelta(hours=hours))
+         .isoformat(), "power_kw": power}
+    d.update(kw)
+    return d
+
+
+@pytest.fixture
+def svc():
+    s = FlexService(SITE, FlexParams(min_lead_time_min=15, tolerance_kw=0.5,
+                                     rebound_horizon_h=1.0))
+    s.publish(make_envelope())
+    return s
+
+
+def code(resp):
+    return resp.reason_code.value if resp.reason_code else resp.result
+
+
+def test_accepts_a_request_inside_the_envelope(svc):
+    r = svc.handle(req(), T0)
+    assert r.result == "ACCEPTED" and r.reason_code is None
+    assert len(r.committed_baseline_kw) == 8 + 4  # window + 1 h rebound
+    assert svc.windows()[0][2] == 0.0
+    types = [m.type for m in svc.drain()]
+    assert types == ["FlexRequestResponse", "FlexActivationStatus"]
+
+
+@pytest.mark.parametrize("mutate, expected", [
+    (dict(site_id="other"), "WRONG_SITE"),
+    (dict(envelope_id=str(uuid.uuid4())), "ENVELOPE_UNKNOWN"),
+    ("misaligned", "NOT_ALIGNED"),
+    ("beyond", "OUTSIDE_HORIZON"),
+    ("soon", "LEAD_TIME_TOO_SHORT"),
+    (dict(power_kw=25.0), "POWER_LIMIT"),
+    ("long", "OUTSIDE_ENVELOPE"),
+])
+def test_rejections_carry_the_right_reason(svc, mutate, expected):
+    if mutate == "misaligned":
+        r = req()
+        r["window_start"] = (T0 + timedelta(hours=6, minutes=7)).isoformat()
+    elif mutate == "beyond":
+        r = req(start_h=23.0, hours=2.0)
+    elif mutate == "soon":
+        r = req(start_h=0.0, hours=1.0)
+    elif mutate == "long":
+        r = req(start_h=2.0, hours=10.0, power=4.0)  # +3 kW over baseline for 10 h ≫ 6 kWh
+    else:
+        r = req(**mutate)
+    resp = svc.handle(r, T0)
+    assert resp.result == "REJECTED" and code(resp) == expected, resp.reason
+    assert resp.reason
+    if expected in ("OUTSIDE_ENVELOPE", "POWER_LIMIT"):
+        assert resp.feasible is not None and resp.feasible.max_duration_steps >= 0
+    if expected == "OUTSIDE_ENVELOPE":  # +3 kW fits 2 h (6 kWh / 3 kW), so the DSO can re-ask
+        assert resp.feasible.max_duration_h == pytest.approx(2.0)
+        assert svc.handle(req(start_h=2.0, hours=2.0, power=4.0), T0).result == "ACCEPTED"
+
+
+def test_expired_and_missing_envelopes(svc):
+    assert code(svc.handle(req(), T0 + timedelta(minutes=31))) == "ENVELOPE_EXPIRED"
+    empty = FlexService(SITE, FlexParams())
+    assert code(empty.handle(req(), T0)) == "ENVELOPE_UNKNOWN"
+
+
+def test_idempotency_duplicates_and_revisions(svc):
+    rid = uuid.uuid4()
+    first = svc.handle(req(rid=rid), T0)
+    again = svc.handle(req(rid=rid), T0 + timedelta(minutes=1))
+    assert first.result == again.result == "ACCEPTED" and again.message_id == first.message_id
+    conflict = svc.handle(req(rid=rid, power=0.5), T0)
+    assert code(conflict) == "DUPLICATE_CONFLICT"
+    # a new revision replaces the accepted one after the same checks …
+    assert svc.handle(req(rid=rid, revision=2, power=0.5), T0).result == "ACCEPTED"
+    assert svc.windows()[0][2] == 0.5
+    # … a bad revision is rejected and the accepted one is kept
+    assert code(svc.handle(req(rid=rid, revision=3, power=50.0), T0)) == "POWER_LIMIT"
+    assert svc.windows()[0][2] == 0.5
+    assert code(svc.handle(req(rid=rid, revision=1), T0)) in ("ACCEPTED", "DUPLICATE_CONFLICT")
+    assert len(svc.windows()) == 1
+
+
+def test_overlap_with_an_accepted_request(svc):
+    assert svc.handle(req(start_h=6.0, hours=2.0), T0).result == "ACCEPTED"
+    r = svc.handle(req(start_h=7.0, hours=2.0), T0)
+    assert code(r) == "OVERLAPS_ACTIVE_REQUEST"
+    assert svc.handle(req(start_h=8.0, hours=1.0), T0).result == "ACCEPTED"  # adjacent is fine
+
+
+def test_reverification_can_refuse(svc):
+    svc.verify = lambda s, e, p, tol: "room 273 would fall 1.2 K below its band"
+    r = svc.handle(req(), T0)
+    assert code(r) == "LOCAL_CONSTRAINT" and "273" in r.reason
+    assert svc.windows() == []
+
+
+def test_malformed_messages_are_answered_or_refused(svc):
+    bad = req()
+    bad["power_kw"] = "lots"
+    r = svc.handle(bad, T0)
+    assert code(r) == "MALFORMED" and "power_kw" in r.reason
+    with pytest.raises(InputError):
+        svc.handle(b"{not json", T0)
+    with pytest.raises(InputError):
+        svc.handle({"type": "FlexEnvelope"}, T0)
+    # the malformed id can still be used for a proper request
+    good = req(rid=bad["request_id"])
+    assert svc.handle(good, T0).result == "ACCEPTED"
+
+
+def test_lifecycle_and_delivery_report(svc):
+    rid = uuid.uuid4()
+    svc.handle(req(start_h=1.0, hours=1.0, rid=rid, tolerance_kw=0.3), T0)
+    svc.drain()
+    start = T0 + timedelta(hours=1)
+    measured = [0.1, -0.2, 0.6, 0.0]  # the third quarter hour misses the 0.3 kW tolerance
+    for k, m in enumerate(measured):
+        t = start + k * timedelta(minutes=15)
+        svc.record(t, m, t + timedelta(minutes=15))
+    states = [m.status.value for m in svc.drain() if m.type == "FlexActivationStatus"]
+    assert states == ["STARTED", "PARTIALLY_SUCCEEDED"]
+    for k in range(4):  # rebound hour at the baseline + 0.5 kW
+        t = start + timedelta(hours=1) + k * timedelta(minutes=15)
+        svc.record(t, 1.5, t + timedelta(minutes=15))
+    reports = [m for m in svc.drain() if m.type == "FlexDeliveryReport"]
+    assert len(reports) == 1
+    rep = reports[0]
+    assert [round(x.deficiency_kw, 6) for x in rep.intervals] == [0.0, 0.0, 0.3, 0.0]
+    assert rep.summary.requested_kwh == pytest.approx(-1.0)  # 0 kW vs a 1 kW baseline for 1 h
+    assert rep.summary.delivered_kwh == pytest.approx(sum(m - 1.0 for m in measured) * 0.25)
+    assert rep.summary.rebound_kwh == pytest.approx(0.5)
+    assert len(rep.rebound_intervals) == 4
+
+
+def test_revocation(svc):
+    rid = uuid.uuid4()
+    svc.handle(req(rid=rid), T0)
+    rev = {"type": "FlexRequestRevocation", "schema_version": "1.0", "sent_at": T0.isoformat(),
+           "site_id": SITE, "request_id": str(rid), "revision": 1, "reason": "congestion gone"}
+    st = svc.handle(rev, T0 + timedelta(minutes=5))
+    assert st.status.value == "REVOKED" and svc.windows() == []
+    with pytest.raises(InputError):
+        svc.handle(rev, T0 + timedelta(minutes=6))
+    assert FlexRequest  # imported for the message model under test
