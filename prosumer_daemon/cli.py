@@ -27,6 +27,32 @@ def parse_utc(text: str, field: str = "--at") -> datetime:
     return t.astimezone(UTC)
 
 
+def parse_flex_request(text: str, tz: str = "Europe/Zurich"):
+    """START,END,POWER_KW[,SENT_AT] → ScriptedRequest; clear errors naming the part."""
+    from datetime import time as dtime
+    from zoneinfo import ZoneInfo
+
+    from prosumer_daemon.simulation.flex_experiment import ScriptedRequest
+
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) not in (3, 4):
+        raise typer.BadParameter(f"--flex-request {text!r}: expected START,END,POWER_KW[,SENT_AT]")
+    start, end = parse_utc(parts[0], "--flex-request START"), parse_utc(parts[1],
+                                                                      "--flex-request END")
+    try:
+        power = float(parts[2])
+    except ValueError as err:
+        raise typer.BadParameter(f"--flex-request POWER_KW: {parts[2]!r} is not a number") from err
+    if end <= start:
+        raise typer.BadParameter(f"--flex-request {text!r}: END must be after START")
+    if len(parts) == 4:
+        sent = parse_utc(parts[3], "--flex-request SENT_AT")
+    else:
+        local = start.astimezone(ZoneInfo(tz))
+        sent = datetime.combine(local.date(), dtime(15, 30), tzinfo=ZoneInfo(tz)).astimezone(UTC)
+    return ScriptedRequest(start_utc=start, end_utc=end, power_kw=power, sent_utc=sent)
+
+
 def _fail(err: Exception) -> None:
     typer.echo(f"error: {err}", err=True)
     raise typer.Exit(code=2)
@@ -133,6 +159,9 @@ def simulate(
                                                 "scenario's"),
     seed: int | None = typer.Option(None, help="twin and forecast seed"),
     out: Path = typer.Option(Path("sim-output"), help="output folder"),
+    flex_request: list[str] = typer.Option(
+        [], help="START,END,POWER_KW[,SENT_AT] (ISO times with offset; repeatable); SENT_AT "
+                 "defaults to 15:30 local on START's day"),
 ) -> None:
     """Run the virtual experiment: controllers in closed loop with the digital twin."""
     from datetime import date
@@ -158,9 +187,10 @@ def simulate(
         if done >= total:
             bar.__exit__(None, None, None)
 
+    requests = tuple(parse_flex_request(r) for r in flex_request)
     try:
         doc = root.simulate(scenario, names, out, start=d0, days=days, seed=seed,
-                            progress=progress)
+                            flex_requests=requests, progress=progress)
     except (ProsumerError, ValueError) as err:
         _fail(err)
     typer.echo(root.comparison_table(doc))

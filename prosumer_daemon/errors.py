@@ -6,9 +6,17 @@
     ├── ConfigError            a configuration file or value is invalid (carries every problem)
     ├── InputError             a measurement, forecast or message is unusable
     ├── DataError              a data file (scenario, history) is missing or malformed
-    └── SolveError             the optimiser returned no usable plan; callers fall back
-        ├── SolverTimeout      the time limit passed without an incumbent
-        └── SolverFailed       the solver reported an error, infeasibility or a non-finite answer
+    ├── SolveError             the optimiser returned no usable plan; callers fall back
+    │   ├── SolverTimeout      the time limit passed without an incumbent
+    │   └── SolverFailed       the solver reported an error, infeasibility or a non-finite answer
+    ├── DeviceError            a field device (PLC, inverter) refused or failed an operation
+    │   └── DeviceUnavailable  no connection (refused, lost); the next call reconnects
+    │       └── DeviceTimeout  connected, but no answer in time (a frozen peer)
+    └── StorageError           a database operation failed; ``kind``: disk_full, read_only,
+                               unavailable or error
+
+Per-point device problems (out of range, bad status, read-back mismatch) are not exceptions but
+``PointStatus(ok=False)`` entries (``prosumer_daemon.ports``).
 """
 
 from __future__ import annotations
@@ -48,3 +56,32 @@ class SolverTimeout(SolveError):
 
 class SolverFailed(SolveError):
     """The solver failed, or reported the problem infeasible or unbounded."""
+
+
+class DeviceError(ProsumerError):
+    """A field device failed an operation; ``device`` names it."""
+
+    def __init__(self, message: str, device: str = ""):
+        super().__init__(message)
+        self.device = device
+
+
+class DeviceUnavailable(DeviceError):
+    """The device cannot be reached (connect refused, connection lost); retried on the next call."""
+
+
+class DeviceTimeout(DeviceUnavailable):
+    """The device did not answer within the configured timeout."""
+
+
+STORAGE_KINDS = ("disk_full", "read_only", "unavailable", "error")
+
+
+class StorageError(ProsumerError):
+    """A database operation failed; ``kind`` classifies it, ``operation`` names what was tried.
+    Messages never contain a password."""
+
+    def __init__(self, message: str, kind: str = "error", operation: str = ""):
+        super().__init__(message)
+        self.kind = kind if kind in STORAGE_KINDS else "error"
+        self.operation = operation

@@ -259,6 +259,7 @@ class MpcController:
         self.windows: tuple[TrackingWindow, ...] = ()
         self.build_s = 0.0
         self.builds = 0
+        self.last_inputs: OcpInputs | None = None
 
     @property
     def ocp(self) -> OcpProblem:
@@ -299,6 +300,7 @@ class MpcController:
     def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan:
         power = self._structure_for(forecasts.t0_utc)
         x = prepare_inputs(self.site, self.grid, state, forecasts)
+        self.last_inputs = x
         ocp = self.ocp
         if ocp.p_track is not None:
             ocp.p_track.value = power

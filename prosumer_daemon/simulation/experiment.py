@@ -39,6 +39,7 @@ from prosumer_daemon.forecasting.pv import PvForecaster
 from prosumer_daemon.forecasting.weather import WeatherForecaster
 from prosumer_daemon.identification.thermal import identify_room, identify_tank
 from prosumer_daemon.optimization.mpc import MpcController
+from prosumer_daemon.simulation.flex_experiment import FlexAgent, flex_kpis
 from prosumer_daemon.simulation.kpis import EvDeparture, kpis
 from prosumer_daemon.simulation.reference_data import (
     DATA_START_UTC,
@@ -60,6 +61,7 @@ class RunResult:
     kpis: dict
     departures: list[EvDeparture]
     wall_s: float
+    flex: list[dict] | None = None
 
 
 @dataclass
@@ -183,11 +185,13 @@ def setpoints_from_plan_step(plan: Plan, t0: datetime) -> Setpoints | None:
 class LoopController:
     """A controller with the fallback ladder: its own plan → previous plan's step → rules."""
 
-    def __init__(self, name: str, site: SiteParams):
+    def __init__(self, name: str, site: SiteParams, flex_requests=()):
         self.name = name
         self.rules = RuleBasedController(site)
         self.main = self.rules if name == "baseline" else MpcController(site)
         self.last_plan: Plan | None = None
+        self.flex = (FlexAgent(site, self.main, list(flex_requests))
+                     if flex_requests and self.main is not self.rules else None)
 
     def decide(self, state: PlantState, fc: Forecasts) -> tuple[Setpoints, str, float, str]:
         t = time.perf_counter()
@@ -196,10 +200,14 @@ class LoopController:
             return plan.setpoints, "baseline", time.perf_counter() - t, plan.report.status
         try:
             plan = self.main.make_step(state, fc)
+            if self.flex is not None:
+                plan = self.flex.after_plan(state, fc, plan)
             self.last_plan = plan
             return plan.setpoints, "mpc", plan.report.wall_s, plan.report.status
         except SolveError as err:
             status = f"failed: {err}"
+            if self.flex is not None:
+                self.flex.service.abort(fc.t0_utc, f"MPC failed: {err}")
         if self.last_plan is not None:
             sp = setpoints_from_plan_step(self.last_plan, fc.t0_utc)
             if sp is not None:
@@ -247,6 +255,8 @@ def run_loop(name: str, site: SiteParams, twin: DigitalTwin, scn: Scenario, inpu
     """Run one controller from ``t_start`` to ``t_end``; returns the per-step table and the EV
     departures. ``hist`` is filled as the historian would be."""
     ctl = controller or LoopController("baseline" if name == "baseline" else "mpc", site)
+    if ctl.flex is not None:
+        ctl.flex.envelope_s.clear()
     fb = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=(name == "perfect"))
     rows, departures = [], []
     arrival: tuple[datetime, float] | None = None  # (time, true SOC) of the current plug-in
@@ -263,6 +273,8 @@ def run_loop(name: str, site: SiteParams, twin: DigitalTwin, scn: Scenario, inpu
         sp, level, solve_s, status = ctl.decide(state_from(meas), fc)
         rec = twin.step(command_from(sp), 15)
         hist.put(t0, p_fix_kw=rec.p_fix_kw, dhw_draw_l=rec.dhw_draw_l, p_pv_kw=rec.p_pv_kw)
+        if ctl.flex is not None:
+            ctl.flex.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
         for t_dep, soc in rec.ev_departures:
             reachable = True
             if arrival is not None:  # enough plugged-in time at full power from the arrival SOC
@@ -386,7 +398,7 @@ class Experiment:
 
 def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
                    controllers: tuple[str, ...] = ("mpc",),
-                   flex_hook: Callable | None = None,
+                   flex_requests: tuple = (),
                    progress: Callable[[str, int, int], None] | None = None) -> Experiment:
     """History → identification → each controller on a copy of the same twin (identical inputs).
 
@@ -428,11 +440,19 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
     for c in controllers:
         done[0] = 0
         t = time.perf_counter()
+        loop = LoopController("baseline" if c == "baseline" else "mpc", ident.site,
+                              flex_requests)
         df, deps = run_loop(c, ident.site, copy.deepcopy(twin), scn, inputs, sessions,
-                            copy.deepcopy(hist), scn.start_utc, scn.end_utc, tick(c, n_run))
-        runs[c] = RunResult(controller=c, timeseries=df,
-                            kpis=kpis(df, list(site.room_names), STEP.total_seconds() / 3600,
-                                      deps),
-                            departures=deps, wall_s=time.perf_counter() - t)
+                            copy.deepcopy(hist), scn.start_utc, scn.end_utc, tick(c, n_run),
+                            controller=loop)
+        k = kpis(df, list(site.room_names), STEP.total_seconds() / 3600, deps)
+        flex = None
+        if loop.flex is not None:
+            flex = flex_kpis(loop.flex, df, list(site.room_names))
+            k["flex"] = flex
+            k["envelope_s_median"] = (float(np.median(loop.flex.envelope_s))
+                                      if loop.flex.envelope_s else None)
+        runs[c] = RunResult(controller=c, timeseries=df, kpis=k, departures=deps,
+                            wall_s=time.perf_counter() - t, flex=flex)
     return Experiment(scenario=scn, identification=ident.report, runs=runs,
                       history_wall_s=history_wall)

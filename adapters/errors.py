@@ -1,0 +1,5 @@
+"""Adapter errors are the core's (``prosumer_daemon.errors``); re-exported here for adapters."""
+
+from prosumer_daemon.errors import DeviceError, DeviceTimeout, DeviceUnavailable, StorageError
+
+__all__ = ["DeviceError", "DeviceTimeout", "DeviceUnavailable", "StorageError"]

@@ -1,0 +1,1 @@
+"""opcua adapter package."""

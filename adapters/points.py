@@ -1,0 +1,287 @@
+"""Point maps: the YAML file that maps logical point names to PLC / inverter addresses.
+
+Shared by the OPC UA and Modbus adapters and by the simulated servers. Reads one YAML file, touches
+nothing else. Layout (see ``config/points/*.example.yaml``)::
+
+    device:   {name, protocol: opcua|modbus, ...connection and timeouts...}
+    points:   {<logical name>: {node | address, type, scale, offset, unit, min, max, writable}}
+
+* ``type``: REAL (float32), LREAL (float64), INT (int16), UINT (uint16), DINT (int32),
+  UDINT (uint32), BOOL; the lower-case aliases in brackets are accepted.
+* Engineering value = raw · ``scale`` + ``offset`` (integer types; a negative scale flips a sign
+  convention); ``min``/``max`` are in engineering units (the canonical units of DESIGN §3).
+* OPC UA ``node`` is written *without* a namespace index (``s=MAIN.fSetpoint``); the index of
+  ``device.namespace_uri`` (or the point's own ``namespace_uri``) is looked up after every connect.
+* Modbus ``address`` is a 0-based holding-register address; 32/64-bit values use ``word_order``
+  (big: high word first; little: low word first); bytes within a register are big-endian.
+* Secrets never sit in the map: the password comes from an environment variable or a file.
+
+Errors: one ``ConfigError`` listing every problem as ``<yaml.path> (line N): message (got value)``.
+Public API: ``PointMap``, ``Point``, ``load_point_map``, ``parse_point_map``, ``REGISTERS``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+
+from prosumer_daemon.errors import ConfigError
+
+_ALIASES = {"float32": "REAL", "float64": "LREAL", "int16": "INT", "uint16": "UINT",
+            "int32": "DINT", "uint32": "UDINT", "bool": "BOOL"}
+DataType = Literal["REAL", "LREAL", "INT", "UINT", "DINT", "UDINT", "BOOL"]
+#: Holding registers per data type.
+REGISTERS = {"REAL": 2, "LREAL": 4, "INT": 1, "UINT": 1, "DINT": 2, "UDINT": 2, "BOOL": 1}
+#: Raw range of the integer types.
+INT_RANGE = {"INT": (-(2**15), 2**15 - 1), "UINT": (0, 2**16 - 1),
+             "DINT": (-(2**31), 2**31 - 1), "UDINT": (0, 2**32 - 1), "BOOL": (0, 1)}
+
+
+def _type_name(value: Any) -> Any:
+    if isinstance(value, str):
+        return _ALIASES.get(value.lower(), value.upper())
+    return value
+
+
+def _finite(value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Point(_Model):
+    """One logical point. Exactly one of ``node`` (OPC UA) or ``address`` (Modbus) is set."""
+
+    type: Annotated[DataType, BeforeValidator(_type_name)]
+    node: str | None = None
+    namespace_uri: str | None = None
+    address: int | None = Field(default=None, ge=0, le=65535)
+    word_order: Literal["big", "little"] = "big"
+    scale: float = 1.0
+    offset: float = 0.0
+    unit: str = ""
+    min: float | None = None
+    max: float | None = None
+    writable: bool = False
+    description: str = ""
+
+    @model_validator(mode="after")
+    def _check(self) -> Point:
+        if (self.node is None) == (self.address is None):
+            raise ValueError("give exactly one of node (OPC UA) or address (Modbus)")
+        if self.node is not None:
+            if self.node.startswith(("ns=", "nsu=")):
+                raise ValueError("write the node without ns= (the index is resolved by "
+                                 "namespace_uri after every connect), e.g. s=MAIN.fSetpoint")
+            if not self.node.startswith(("s=", "i=", "g=", "b=")):
+                raise ValueError("node must start with s=, i=, g= or b=")
+        if self.scale == 0 or not math.isfinite(self.scale) or not math.isfinite(self.offset):
+            raise ValueError("scale must be finite and non-zero, offset finite")
+        for bound in (self.min, self.max):
+            _finite(bound)
+        if self.min is not None and self.max is not None and self.min > self.max:
+            raise ValueError(f"min {self.min} > max {self.max}")
+        if self.address is not None and self.address + REGISTERS[self.type] > 65536:
+            raise ValueError("the point runs past register 65535")
+        return self
+
+    @property
+    def n_registers(self) -> int:
+        return REGISTERS[self.type]
+
+    @property
+    def is_integer(self) -> bool:
+        return self.type not in ("REAL", "LREAL")
+
+
+class Security(_Model):
+    """OPC UA security. Paths to PEM/DER files; the password only from the env or a file."""
+
+    policy: Literal["None", "Basic256Sha256"] = "None"
+    mode: Literal["Sign", "SignAndEncrypt"] = "SignAndEncrypt"
+    certificate: Path | None = None
+    private_key: Path | None = None
+    server_certificate: Path | None = None
+    application_uri: str | None = None  # must equal the URI in the client certificate's SAN
+    username: str | None = None
+    username_env: str | None = None
+    password_env: str | None = None
+    password_file: Path | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> Security:
+        if self.policy != "None" and (self.certificate is None or self.private_key is None):
+            raise ValueError(f"policy {self.policy} needs certificate and private_key")
+        if self.password_env and self.password_file:
+            raise ValueError("give password_env or password_file, not both")
+        return self
+
+
+class Device(_Model):
+    """The connection. OPC UA: ``endpoint``, ``namespace_uri``; Modbus: ``host``, ``port``,
+    ``unit_id``. Timeouts in seconds; ``retries`` applies to Modbus requests."""
+
+    name: str = Field(min_length=1)
+    protocol: Literal["opcua", "modbus"]
+    endpoint: str | None = None
+    namespace_uri: str | None = None
+    host: str | None = None
+    port: int | None = Field(default=None, ge=1, le=65535)
+    unit_id: int = Field(default=1, ge=0, le=255)
+    timeout_s: float = Field(default=2.0, gt=0, le=60)
+    connect_timeout_s: float = Field(default=3.0, gt=0, le=60)
+    retries: int = Field(default=1, ge=0, le=5)
+    security: Security = Security()
+
+    @model_validator(mode="after")
+    def _check(self) -> Device:
+        if self.protocol == "opcua":
+            if not self.endpoint or not self.endpoint.startswith("opc.tcp://"):
+                raise ValueError("opcua needs endpoint: opc.tcp://host:port")
+            if not self.namespace_uri:
+                raise ValueError("opcua needs namespace_uri, e.g. urn:BeckhoffAutomation:Ua:PLC1")
+        elif not self.host or self.port is None:
+            raise ValueError("modbus needs host and port")
+        return self
+
+
+class PointMap(_Model):
+    """A device and its points; ``source`` is the file it came from (for messages)."""
+
+    device: Device
+    points: dict[str, Point] = Field(min_length=1)
+    source: str = "<dict>"
+
+    @model_validator(mode="after")
+    def _check(self) -> PointMap:
+        opcua = self.device.protocol == "opcua"
+        for name, p in self.points.items():
+            if opcua and p.node is None:
+                raise ValueError(f"point {name}: an opcua device needs node, not address")
+            if not opcua and p.address is None:
+                raise ValueError(f"point {name}: a modbus device needs address, not node")
+        if not opcua:
+            used: dict[int, str] = {}
+            for name, p in sorted(self.points.items(), key=lambda kv: kv[1].address):
+                for reg in range(p.address, p.address + p.n_registers):
+                    if reg in used:
+                        raise ValueError(f"points {used[reg]} and {name} overlap at register {reg}")
+                    used[reg] = name
+        return self
+
+    def with_device(self, **changes: Any) -> PointMap:
+        """A copy with device fields replaced (tests: point a map at a simulator's port)."""
+        return self.model_copy(update={"device": self.device.model_copy(update=changes)})
+
+
+def to_raw(point: Point, value: float | bool | int) -> float | int | bool:
+    """Engineering value → raw value of the point's type (scaled and rounded for integers)."""
+    if point.type == "BOOL":
+        return bool(value)
+    raw = (float(value) - point.offset) / point.scale
+    return int(round(raw)) if point.is_integer else raw
+
+
+def from_raw(point: Point, raw: float | int | bool) -> float | bool:
+    """Raw value → engineering value (inverse of ``to_raw``)."""
+    if point.type == "BOOL":
+        return bool(raw)
+    return float(raw) * point.scale + point.offset if point.is_integer else float(raw)
+
+
+def refusal(name: str, point: Point | None, value: Any) -> str:
+    """Why ``value`` may not be written to the point ("" if it may). No clamping here."""
+    if point is None:
+        return f"{name}: unknown point"
+    if not point.writable:
+        return f"{name}: point is read-only"
+    if point.type == "BOOL":
+        ok = isinstance(value, bool) or value in (0, 1)
+        return "" if ok else f"{name}: not a bool: {value!r}"
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return f"{name}: not a finite number: {value!r}"
+    lo = -math.inf if point.min is None else point.min
+    hi = math.inf if point.max is None else point.max
+    if not lo <= value <= hi:
+        return f"{name}: {value} {point.unit} out of range [{point.min}, {point.max}]".strip()
+    if point.is_integer:
+        raw = to_raw(point, value)
+        r_lo, r_hi = INT_RANGE[point.type]
+        if not r_lo <= raw <= r_hi:
+            return f"{name}: raw {raw} does not fit {point.type} [{r_lo}, {r_hi}]"
+    elif point.type == "REAL" and abs(value) > 3.4e38:
+        return f"{name}: {value} does not fit REAL"
+    return ""
+
+
+# --- loading with YAML paths and line numbers -------------------------------------------------
+
+
+def _path(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "(top level)"
+
+
+def _line(root: yaml.Node | None, loc: tuple) -> int | None:
+    if root is None:
+        return None
+    node, line = root, root.start_mark.line + 1
+    for part in loc:
+        if not isinstance(node, yaml.MappingNode):
+            break
+        hits = [(k, v) for k, v in node.value if k.value == str(part)]
+        if not hits:
+            break
+        key, node = hits[-1]
+        line = key.start_mark.line + 1
+    return line
+
+
+def _raise(source: str, err: ValidationError, root: yaml.Node | None) -> None:
+    problems = []
+    for e in err.errors():
+        loc = tuple(x for x in e["loc"] if not (isinstance(x, str) and x.startswith("function-")))
+        line = _line(root, loc)
+        where = _path(loc) + (f" (line {line})" if line else "")
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        msg = msg.removeprefix("Value error, ")
+        got = "" if e["type"] == "missing" else f" (got {e.get('input')!r:.80})"
+        problems.append((where, msg + got))
+    text = f"{source}: {len(problems)} problem(s) in the point map:\n" + "\n".join(
+        f"  {w}: {m}" for w, m in problems)
+    raise ConfigError(text, problems) from err
+
+
+def parse_point_map(data: Any, source: str = "<dict>", root: yaml.Node | None = None) -> PointMap:
+    """Validate an already-loaded mapping; ``ConfigError`` lists every problem."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: a point map must be a mapping", [(source, "not a mapping")])
+    try:
+        return PointMap.model_validate({**data, "source": source})
+    except ValidationError as err:
+        _raise(source, err, root)
+        raise  # unreachable
+
+
+def load_point_map(path: str | Path) -> PointMap:
+    """Read and validate a point-map YAML file."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except OSError as err:
+        raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{source}: YAML syntax error: {err}", [(source, str(err))]) from err
+    return parse_point_map(data, source, root)

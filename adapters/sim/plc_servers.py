@@ -1,0 +1,311 @@
+"""Simulated field devices for tests and the demo: a TwinCAT-like PLC (asyncua server) and a
+battery / EV / PV inverter (pymodbus server), both built from a point map.
+
+Each listens on 127.0.0.1 behind a ``FreezableProxy`` on a free port (``.port``, ``.point_map``
+points a client at it) and is an async context manager. Fault hooks: ``freeze()``/``thaw()``
+(stop answering, sockets stay open), ``kill()``/``restart()`` (server process gone: connections
+reset, port refused; the register / variable state survives like a PLC's retained memory), and
+``override(name, value)`` (the device's own logic pins a value, so a read-back differs).
+Touches only local sockets and, with ``secure=True``, a temporary PKI folder.
+"""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+from adapters.modbus.codec import decode, encode
+from adapters.points import PointMap, from_raw, to_raw
+from adapters.sim.proxy import FreezableProxy
+
+
+def free_port() -> int:
+    """A currently free TCP port on 127.0.0.1."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class _SimBase:
+    """Common lifecycle: backend server + proxy; subclasses implement ``_start``/``_stop``."""
+
+    def __init__(self, point_map: PointMap):
+        self.map = point_map
+        self.proxy: FreezableProxy | None = None
+        self.backend_port = 0
+        self.running = False
+
+    @property
+    def port(self) -> int:
+        return self.proxy.port
+
+    async def start(self) -> None:
+        self.backend_port = free_port()
+        await self._start()
+        if self.proxy is None:
+            self.proxy = FreezableProxy(self.backend_port)
+            await self.proxy.start()
+        else:
+            self.proxy.upstream_port = self.backend_port
+            self.proxy.thaw()
+            await self.proxy.start(self.proxy.port)
+        self.running = True
+
+    async def stop(self) -> None:
+        if self.proxy is not None:
+            await self.proxy.stop()
+        if self.running:
+            await self._stop()
+        self.running = False
+
+    async def kill(self) -> None:
+        """The device goes away: connections reset, port refused until ``restart()``."""
+        await self.stop()
+
+    async def restart(self) -> None:
+        await self.start()
+
+    def freeze(self) -> None:
+        self.proxy.freeze()
+
+    def thaw(self) -> None:
+        self.proxy.thaw()
+
+    async def __aenter__(self):
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+    async def _start(self) -> None:
+        raise NotImplementedError
+
+    async def _stop(self) -> None:
+        raise NotImplementedError
+
+
+# --- Modbus -------------------------------------------------------------------------------------
+
+
+class SimModbusServer(_SimBase):
+    """Holding registers 0 … (last point + 1) of one unit id, all zero at first."""
+
+    def __init__(self, point_map: PointMap):
+        super().__init__(point_map)
+        last = max(p.address + p.n_registers for p in point_map.points.values())
+        self.registers = [0] * (last + 1)
+        self.pins: dict[int, int] = {}  # register → value the device forces
+        self.fc16: list[tuple[int, int]] = []  # (address, count) of every FC16 received
+        self._server = None
+
+    @property
+    def point_map(self) -> PointMap:
+        return self.map.with_device(host="127.0.0.1", port=self.port)
+
+    async def _action(self, fc, start, address, count, registers, set_values):
+        if fc == 16:
+            self.fc16.append((address, count))
+        for reg, value in self.pins.items():
+            registers[reg - start] = value
+        if set_values is not None:
+            for i, _ in enumerate(set_values):
+                if address + i in self.pins:
+                    set_values[i] = self.pins[address + i]
+        return None
+
+    async def _start(self) -> None:
+        from pymodbus.server import ModbusTcpServer
+        from pymodbus.simulator import DataType, SimData, SimDevice
+
+        block = SimData(0, values=list(self.registers), datatype=DataType.REGISTERS)
+        device = SimDevice(id=self.map.device.unit_id, simdata=[block], action=self._action)
+        self._server = ModbusTcpServer(device, address=("127.0.0.1", self.backend_port))
+        await self._server.serve_forever(background=True)
+        self.registers = self._server.context.devices[self.map.device.unit_id].block["x"][2]
+
+    async def _stop(self) -> None:
+        self.registers = list(self.registers)
+        await self._server.shutdown()
+        self._server = None
+
+    def get(self, name: str):
+        p = self.map.points[name]
+        return decode(p, self.registers[p.address:p.address + p.n_registers])
+
+    def set(self, name: str, value) -> None:
+        p = self.map.points[name]
+        self.registers[p.address:p.address + p.n_registers] = encode(p, value)
+
+    def override(self, name: str, value) -> None:
+        """Pin the point to ``value``: writes are ignored and reads return it."""
+        p = self.map.points[name]
+        for i, reg in enumerate(encode(p, value)):
+            self.pins[p.address + i] = reg
+        self.set(name, value)
+
+
+# --- OPC UA -------------------------------------------------------------------------------------
+
+SERVER_URI = "urn:prosumer-daemon:sim:plc"
+
+
+def make_certificate(folder: Path, stem: str, app_uri: str, client: bool) -> tuple[Path, Path]:
+    """A self-signed application certificate (DER) and key (PEM) for 127.0.0.1/localhost."""
+    import ipaddress
+
+    from asyncua.crypto.cert_gen import (
+        dump_private_key_as_pem,
+        generate_private_key,
+        generate_self_signed_app_certificate,
+    )
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    key = generate_private_key()
+    names = [x509.UniformResourceIdentifier(app_uri), x509.DNSName("localhost"),
+             x509.DNSName(socket.gethostname()),
+             x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
+    use = [ExtendedKeyUsageOID.CLIENT_AUTH] if client else [ExtendedKeyUsageOID.SERVER_AUTH]
+    cert = generate_self_signed_app_certificate(key, stem, {}, names, use)
+    folder.mkdir(parents=True, exist_ok=True)
+    cert_path, key_path = folder / f"{stem}.der", folder / f"{stem}.pem"
+    cert_path.write_bytes(cert.public_bytes(serialization.Encoding.DER))
+    key_path.write_bytes(dump_private_key_as_pem(key))
+    return cert_path, key_path
+
+
+_VT = {"REAL": "Float", "LREAL": "Double", "INT": "Int16", "UINT": "UInt16", "DINT": "Int32",
+       "UDINT": "UInt32", "BOOL": "Boolean"}
+
+
+class SimOpcUaServer(_SimBase):
+    """A TwinCAT-like PLC: variables of the point map in ``namespace_uri``.
+
+    ``other_namespaces`` are registered first, so the PLC namespace index differs from a guess.
+    With ``secure=True`` only Basic256Sha256 SignAndEncrypt with user/password is offered, and
+    client certificates must be in ``trusted/`` under ``pki`` (``trust(cert_path)``).
+    """
+
+    def __init__(self, point_map: PointMap, other_namespaces: tuple[str, ...] = (),
+                 secure: bool = False, pki: Path | None = None,
+                 users: dict[str, str] | None = None, trusted: tuple[Path, ...] = ()):
+        super().__init__(point_map)
+        self.other_namespaces = other_namespaces
+        self.secure = secure
+        self.pki = pki
+        self.users = users or {}
+        self.values = {n: from_raw(p, 0) for n, p in point_map.points.items()}
+        self.pins: dict[str, float | bool] = {}
+        self.last_written: dict[str, object] = {}  # name → ua.DataValue as received
+        self.namespace_index: int | None = None
+        self._server = None
+        self._nodes = {}
+        if secure:
+            self.server_cert, self.server_key = make_certificate(pki, "server", SERVER_URI, False)
+            (pki / "trusted").mkdir(exist_ok=True)
+            for cert in (self.server_cert, *trusted):  # never empty: cryptography refuses that
+                self.trust(cert)
+
+    @property
+    def endpoint(self) -> str:
+        return f"opc.tcp://127.0.0.1:{self.port}/"
+
+    @property
+    def point_map(self) -> PointMap:
+        return self.map.with_device(endpoint=self.endpoint)
+
+    def trust(self, cert_path: Path) -> None:
+        """Add a client certificate to the trust list (read at the next start)."""
+        (self.pki / "trusted" / cert_path.name).write_bytes(cert_path.read_bytes())
+
+    def _variant(self, name: str, value):
+        from asyncua import ua
+
+        p = self.map.points[name]
+        raw = to_raw(p, value)
+        return ua.Variant(raw, getattr(ua.VariantType, _VT[p.type]))
+
+    async def _start(self) -> None:
+        from asyncua import Server, ua
+
+        server = Server(user_manager=_Users(self.users) if self.secure else None)
+        await server.init()
+        server.set_endpoint(f"opc.tcp://127.0.0.1:{self.backend_port}/")
+        await server.set_application_uri(SERVER_URI)
+        for uri in self.other_namespaces:
+            await server.register_namespace(uri)
+        if self.secure:
+            from asyncua.crypto.truststore import TrustStore
+            from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
+
+            await server.load_certificate(str(self.server_cert))
+            await server.load_private_key(str(self.server_key))
+            server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
+            server.set_identity_tokens([ua.UserNameIdentityToken])
+            store = TrustStore([self.pki / "trusted"], [])
+            await store.load()
+            options = (CertificateValidatorOptions.TRUSTED_VALIDATION
+                       | CertificateValidatorOptions.PEER_CLIENT)
+            server.set_certificate_validator(CertificateValidator(options, store))
+        else:
+            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+        objects = server.nodes.objects
+        self._nodes = {}
+        for name, p in self.map.points.items():
+            uri = p.namespace_uri or self.map.device.namespace_uri
+            idx = await server.register_namespace(uri)
+            nodeid = ua.NodeId.from_string(f"ns={idx};{p.node}")
+            var = await objects.add_variable(nodeid, f"{idx}:{p.node[2:]}",
+                                             self._variant(name, self.values[name]))
+            if p.writable:
+                await var.set_writable()
+            server.set_attribute_value_setter(nodeid, self._setter(name))
+            self._nodes[name] = var
+        self.namespace_index = await server.get_namespace_index(self.map.device.namespace_uri)
+        await server.start()
+        self._server = server
+
+    def _setter(self, name: str):
+        def store(node, attr, datavalue) -> None:
+            from asyncua import ua
+
+            self.last_written[name] = datavalue
+            if name in self.pins:
+                datavalue = ua.DataValue(self._variant(name, self.pins[name]))
+            node.attributes[attr].value = datavalue
+            self.values[name] = from_raw(self.map.points[name], datavalue.Value.Value)
+        return store
+
+    async def _stop(self) -> None:
+        await self._server.stop()
+        self._server = None
+
+    async def get(self, name: str):
+        raw = await self._nodes[name].read_value()
+        return from_raw(self.map.points[name], raw)
+
+    async def set(self, name: str, value) -> None:
+        from asyncua import ua
+
+        await self._nodes[name].write_value(ua.DataValue(self._variant(name, value)))
+
+    async def override(self, name: str, value) -> None:
+        """Pin the variable: client writes are answered Good but ``value`` is stored."""
+        self.pins[name] = value
+        await self.set(name, value)
+
+
+class _Users:
+    """asyncua user manager: username/password from a dict, anything else refused."""
+
+    def __init__(self, users: dict[str, str]):
+        self.users = users
+
+    def get_user(self, iserver, username=None, password=None, certificate=None):
+        from asyncua.crypto.permission_rules import User, UserRole
+
+        if username in self.users and self.users[username] == password:
+            return User(role=UserRole.User, name=username)
+        return None

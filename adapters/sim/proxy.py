@@ -1,0 +1,83 @@
+"""A TCP proxy on 127.0.0.1 that can freeze: the fault injector in front of the simulated servers.
+
+``FreezableProxy(upstream_port)`` listens on a free (or given) port and pipes bytes both ways.
+``freeze()`` stops forwarding in both directions but keeps every socket open (and still accepts
+new connections), like a PLC whose task hangs; ``thaw()`` resumes. ``stop()`` closes the listener
+and resets every connection. Touches only local sockets.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+
+class FreezableProxy:
+    """Byte pipe between clients and one upstream server, with freeze/thaw."""
+
+    def __init__(self, upstream_port: int, host: str = "127.0.0.1"):
+        self.upstream_port = upstream_port
+        self.host = host
+        self.port: int | None = None
+        self._server: asyncio.base_events.Server | None = None
+        self._flowing = asyncio.Event()
+        self._flowing.set()
+        self._writers: set[asyncio.StreamWriter] = set()
+        self._tasks: set[asyncio.Task] = set()
+
+    @property
+    def frozen(self) -> bool:
+        return not self._flowing.is_set()
+
+    def freeze(self) -> None:
+        self._flowing.clear()
+
+    def thaw(self) -> None:
+        self._flowing.set()
+
+    async def start(self, port: int = 0) -> int:
+        """Listen on ``port`` (0: a free one, or the previous one after a stop); returns it."""
+        self._server = await asyncio.start_server(self._handle, self.host, port or self.port or 0)
+        self.port = self._server.sockets[0].getsockname()[1]
+        return self.port
+
+    async def stop(self) -> None:
+        """Close the listener and reset all connections."""
+        if self._server is not None:
+            self._server.close()
+            self._server = None
+        for w in list(self._writers):
+            with contextlib.suppress(Exception):
+                w.transport.abort()
+        for t in list(self._tasks):
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+        self._writers.clear()
+
+    async def _handle(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter):
+        self._writers.add(c_writer)
+        try:
+            u_reader, u_writer = await asyncio.open_connection(self.host, self.upstream_port)
+        except OSError:
+            c_writer.transport.abort()
+            self._writers.discard(c_writer)
+            return
+        self._writers.add(u_writer)
+        pumps = [asyncio.ensure_future(self._pump(c_reader, u_writer)),
+                 asyncio.ensure_future(self._pump(u_reader, c_writer))]
+        self._tasks.update(pumps)
+        await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
+        for t in pumps:
+            t.cancel()
+        for w in (c_writer, u_writer):
+            with contextlib.suppress(Exception):
+                w.close()
+            self._writers.discard(w)
+        self._tasks.difference_update(pumps)
+
+    async def _pump(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        with contextlib.suppress(ConnectionError, asyncio.CancelledError, OSError):
+            while data := await reader.read(65536):
+                await self._flowing.wait()
+                writer.write(data)
+                await writer.drain()

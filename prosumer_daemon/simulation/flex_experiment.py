@@ -1,0 +1,222 @@
+"""The paper's flexibility experiment in the virtual testbed: every cycle the MPC's envelope is
+published to an in-memory FlexService; scripted DSO requests arrive at their send time, are
+validated against the current envelope and re-verified by an MPC solve; accepted windows are
+tracked by the MPC (immediate re-solve); delivery is measured on the twin. Pure orchestration of
+core parts (no IO)."""
+
+from __future__ import annotations
+
+import time
+import uuid
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+
+import numpy as np
+import pandas as pd
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan
+from prosumer_daemon.domain.signals import Forecasts, PlantState
+from prosumer_daemon.errors import SolveError
+from prosumer_daemon.flex.bands import duration_steps
+from prosumer_daemon.flex.envelope import Envelope, build_envelope
+from prosumer_daemon.flex.service import FlexService
+from prosumer_daemon.optimization.envelope import EnvelopeProblems
+from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
+
+# a verified plan may not take a room further below its lower band than this (K)
+MAX_ROOM_DEFICIT_K = 0.3
+MAX_TANK_DEFICIT_K = 1.0
+
+
+@dataclass(frozen=True)
+class ScriptedRequest:
+    """A DSO request of the experiment: hold ``power_kw`` from start to end, sent at sent_utc."""
+
+    start_utc: datetime
+    end_utc: datetime
+    power_kw: float
+    sent_utc: datetime
+    tolerance_kw: float | None = None
+
+
+@dataclass
+class RequestLog:
+    request: ScriptedRequest
+    request_id: uuid.UUID
+    decision: str = ""
+    reason_code: str | None = None
+    reason: str = ""
+    envelope_duration_h: float | None = None
+    response_s: float | None = None  # request received → new setpoints
+
+
+@dataclass
+class FlexAgent:
+    """Envelope export and DSO request handling around an MpcController."""
+
+    site: SiteParams
+    mpc: MpcController
+    requests: list[ScriptedRequest]
+    site_id: str = "virtual-site"
+    service: FlexService = field(init=False)
+    logs: list[RequestLog] = field(default_factory=list)
+    envelopes: int = 0
+    envelope_s: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.service = FlexService(self.site_id, self.site.flex, verify=self._verify)
+        self._problems: dict = {}
+        self._pending = sorted(self.requests, key=lambda r: r.sent_utc)
+        self._state: PlantState | None = None
+        self._fc: Forecasts | None = None
+
+    def _bounds_problems(self) -> EnvelopeProblems:
+        key = self.mpc.grid
+        if key not in self._problems:
+            self._problems = {key: EnvelopeProblems(self.site, key)}
+        return self._problems[key]
+
+    def envelope(self, plan: Plan, fc: Forecasts) -> Envelope:
+        t = time.perf_counter()
+        bounds = self._bounds_problems().bounds(self.mpc.last_inputs, plan)
+        accepted = tuple(uuid.UUID(w[3]) for w in self.service.windows())
+        env = build_envelope(self.site, self.site_id, plan, bounds, fc,
+                             self.service.next_sequence(), accepted=accepted)
+        self.service.publish(env)
+        self.envelopes += 1
+        self.envelope_s.append(time.perf_counter() - t)
+        return env
+
+    def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
+        try:
+            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol)
+        except SolveError as err:
+            return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}"
+        for r, t in plan.t_room_c.items():
+            deficit = float(np.max(plan.t_room_lo_c[r] - t))
+            if deficit > MAX_ROOM_DEFICIT_K:
+                return f"room {r} would fall {deficit:.2f} K below its band"
+        deficit = float(np.max(plan.t_dhw_lo_c - plan.t_dhw_c))
+        if deficit > MAX_TANK_DEFICIT_K:
+            return f"the tank would fall {deficit:.2f} K below its band"
+        return None
+
+    def after_plan(self, state: PlantState, fc: Forecasts, plan: Plan) -> Plan:
+        """Publish this cycle's envelope, take the requests due, re-solve if one was accepted."""
+        self._state, self._fc = state, fc
+        env = self.envelope(plan, fc)
+        t0 = fc.t0_utc
+        accepted = False
+        while self._pending and self._pending[0].sent_utc <= t0:
+            r = self._pending.pop(0)
+            t = time.perf_counter()
+            log = RequestLog(request=r, request_id=uuid.uuid4())
+            i = env.index_of(r.start_utc)
+            if i is not None and i < env.n:
+                log.envelope_duration_h = duration_steps(env.bands, i, r.power_kw) * 0.25
+            msg = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": r.sent_utc,
+                   "site_id": self.site_id, "request_id": str(log.request_id), "revision": 1,
+                   "envelope_id": str(env.id), "window_start": r.start_utc,
+                   "window_end": r.end_utc, "power_kw": r.power_kw,
+                   "tolerance_kw": r.tolerance_kw}
+            resp = self.service.request(_as_request(msg), t0)
+            log.decision, log.reason = resp.result, resp.reason
+            log.reason_code = resp.reason_code.value if resp.reason_code else None
+            if resp.result == "ACCEPTED":
+                accepted = True
+                self.mpc.set_windows(self._windows())
+                plan = self.mpc.make_step(state, fc)  # immediate re-solve
+                log.response_s = time.perf_counter() - t
+            self.logs.append(log)
+        if not accepted:
+            self.mpc.set_windows(self._windows())
+        return plan
+
+    def _windows(self) -> list[TrackingWindow]:
+        return [TrackingWindow(s, e, p, rid) for s, e, p, rid in self.service.windows()]
+
+    def after_step(self, t0: datetime, p_flex_kw: float) -> None:
+        self.service.record(t0, p_flex_kw, t0 + timedelta(minutes=15))
+        self.mpc.set_windows(self._windows())
+
+
+def _as_request(msg: dict):
+    from prosumer_daemon.flex.messages import FlexRequest
+
+    return FlexRequest.model_validate({k: v for k, v in msg.items() if v is not None})
+
+
+def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str]) -> list[dict]:
+    """Per request: decision, tracking error, energies, comfort during/after, end states."""
+    out = []
+    starts = pd.DatetimeIndex(df["start_utc"])
+    rebound = timedelta(hours=agent.site.flex.rebound_horizon_h)
+    for log in agent.logs:
+        r = log.request
+        e = {"window_start": r.start_utc.isoformat(), "window_end": r.end_utc.isoformat(),
+             "power_kw": r.power_kw, "sent_at": r.sent_utc.isoformat(),
+             "decision": log.decision, "reason_code": log.reason_code, "reason": log.reason,
+             "envelope_duration_h": log.envelope_duration_h,
+             "request_to_setpoints_s": log.response_s}
+        c = agent.service.commitments.get(log.request_id)
+        if c is not None:
+            win = (starts >= r.start_utc) & (starts < r.end_utc)
+            after = (starts >= r.end_utc) & (starts < r.end_utc + rebound)
+            w = df[win]
+            err = w["p_flex_kw"].to_numpy(float) - r.power_kw
+            tol = c.tolerance_kw
+            e.update({
+                "state": c.state, "tolerance_kw": tol,
+                "tracking_rmse_kw": float(np.sqrt(np.mean(err**2))) if len(err) else None,
+                "tracking_max_abs_kw": float(np.max(np.abs(err))) if len(err) else None,
+                "intervals_within_tolerance": int(np.sum(np.abs(err) <= tol + 1e-9)),
+                "intervals": int(len(err)),
+                "requested_kwh": float(r.power_kw * len(w) * 0.25),
+                "delivered_kwh": float(w["p_flex_kw"].sum() * 0.25),
+                "baseline_kwh": float(np.sum(c.baseline_kw[: len(w)]) * 0.25),
+                "comfort_during_kh": {rm: _below(w, rm) for rm in rooms},
+                "comfort_after_kh": {rm: _below(df[after], rm) for rm in rooms},
+                "t_dhw_min_during_c": float(w["t_dhw_c"].min()) if len(w) else None,
+                "t_dhw_during_boost_c": _boost(w),
+                "end_states": _end_states(df, r.end_utc, rooms),
+                "import_peak_after_kw": float(df[after]["p_gtb_kw"].max()) if after.any()
+                else None,
+                "baseline_import_peak_after_kw": float(
+                    np.max(c.baseline_kw[len(w):] + df[after]["p_fix_kw"].to_numpy(float)
+                           [: len(c.baseline_kw[len(w):])], initial=0.0)),
+            })
+            reports = [m for m in agent.service.outbox if getattr(m, "type", "") ==
+                       "FlexDeliveryReport" and m.request_id == log.request_id]
+            if reports:
+                e["delivery_summary"] = reports[-1].summary.model_dump()
+        out.append(e)
+    return out
+
+
+def _below(df: pd.DataFrame, room: str) -> float:
+    if df.empty:
+        return 0.0
+    return float(np.sum(np.maximum(df[f"t_room_lo_c.{room}"] - df[f"t_room_c.{room}"], 0.0))
+                 * 0.25)
+
+
+def _boost(w: pd.DataFrame) -> dict | None:
+    boost = w[w["t_dhw_lo_c"] >= 59.0]
+    if boost.empty:
+        return None
+    return {"min_c": float(boost["t_dhw_c"].min()), "max_c": float(boost["t_dhw_c"].max()),
+            "steps": int(len(boost))}
+
+
+def _end_states(df: pd.DataFrame, end: datetime, rooms: list[str]) -> dict | None:
+    starts = pd.DatetimeIndex(df["start_utc"])
+    last = df[starts < end]
+    if last.empty:
+        return None
+    row = last.iloc[-1]
+    return {"t_room_above_lo_k": {r: float(row[f"t_room_c.{r}"] - row[f"t_room_lo_c.{r}"])
+                                  for r in rooms},
+            "t_dhw_c": float(row["t_dhw_c"]), "t_dhw_above_lo_k": float(row["t_dhw_c"]
+                                                                         - row["t_dhw_lo_c"]),
+            "soc_bat_pct": float(row["soc_bat_pct"]), "soc_ev_pct": float(row["soc_ev_pct"])}
