@@ -208,3 +208,21 @@ def comparison_table(doc: dict) -> str:
             f"{'' if red is None else f'{red:+.1f} %':>11} "
             f"{'' if gap is None else f'{gap:+.1f} %':>10}")
     return "\n".join(rows)
+
+
+def envelope_from_scenario(config: str | Path, t0_utc: datetime, *, site_id: str = "site",
+                           t_room_c: float | None = None, t_dhw_c: float = 50.0,
+                           soc_bat_pct: float = 50.0, soc_ev_pct: float = 50.0):
+    """One cycle's envelope on the shipped scenario (perfect forecasts): the MPC plan, both
+    energy-bound solves and the 15-min bands. Returns the ``Envelope``."""
+    from prosumer_daemon.flex.envelope import build_envelope
+    from prosumer_daemon.optimization.envelope import EnvelopeProblems
+
+    site = load_site(config)
+    fc = reference_forecasts(site, t0_utc)
+    st = default_state(site, fc, t_room_c=t_room_c, t_dhw_c=t_dhw_c, soc_bat_pct=soc_bat_pct,
+                       soc_ev_pct=soc_ev_pct)
+    ctl = MpcController(site)
+    plan = ctl.make_step(st, fc)
+    bounds = EnvelopeProblems(site, ctl.grid).bounds(ctl.last_inputs, plan)
+    return build_envelope(site, site_id, plan, bounds, fc, sequence=1), site

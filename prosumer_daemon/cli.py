@@ -121,6 +121,42 @@ def bench(
 
 
 @app.command()
+def envelope(
+    config: Path = typer.Option(Path("config/site.example.yaml"), help="site YAML"),
+    at: str = typer.Option("2021-11-20T14:30:00Z", help="cycle time (ISO, with offset)"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the FlexEnvelope here"),
+    png: Path | None = typer.Option(None, help="draw the envelope here (PNG)"),
+    site_id: str = typer.Option("site", help="site id in the message"),
+) -> None:
+    """Compute one flexibility envelope from the shipped scenario."""
+    import numpy as np
+
+    from prosumer_daemon import app as root
+
+    t0 = parse_utc(at)
+    try:
+        env, site = root.envelope_from_scenario(config, t0, site_id=site_id)
+    except ProsumerError as err:
+        _fail(err)
+    m = env.message
+    widest = max(range(env.n), key=lambda i: len(env.bands.bands[i]))
+    typer.echo(f"envelope {m.envelope_id} from {m.valid_from.isoformat()}: {env.n} × 15 min, "
+               f"bounds at 24 h {env.lower_kwh[-1]:.1f} … {env.upper_kwh[-1]:.1f} kWh "
+               f"(baseline {env.baseline_cum_kwh[-1]:.1f} kWh), power "
+               f"{np.min(env.p_min_kw):.1f} … {np.max(env.p_max_kw):.1f} kW, "
+               f"longest hold {len(env.bands.bands[widest]) * 0.25:g} h from step {widest}"
+               + (", bounds clamped at the baseline" if m.bounds_clamped.clamped else ""))
+    if json_out is not None:
+        json_out.write_text(m.model_dump_json(indent=1) + "\n")
+        typer.echo(f"wrote {json_out}")
+    if png is not None:
+        from prosumer_daemon.flex.figure import write_envelope_png
+
+        write_envelope_png(m, png, site.timezone)
+        typer.echo(f"wrote {png}")
+
+
+@app.command()
 def identify(
     history: Path = typer.Option(..., help="history table (CSV) on the model step"),
     mapping: Path = typer.Option(..., help="YAML: which column is which signal"),

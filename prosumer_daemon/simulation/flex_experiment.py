@@ -24,9 +24,19 @@ from prosumer_daemon.flex.service import FlexService
 from prosumer_daemon.optimization.envelope import EnvelopeProblems
 from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
 
-# a verified plan may not take a room further below its lower band than this (K)
-MAX_ROOM_DEFICIT_K = 0.3
-MAX_TANK_DEFICIT_K = 1.0
+# a request may add at most this much planned comfort deficit over the horizon (K·h), compared with
+# the plan without it: per room, and for the tank
+MAX_ROOM_EXTRA_KH = 0.25
+MAX_TANK_EXTRA_KH = 0.5
+
+
+def deficit_kh(plan: Plan) -> dict[str, float]:
+    """Planned K·h below the (planning) lower bounds per room and for the tank ("dhw")."""
+    dt = plan.dt_h
+    out = {r: float(np.sum(np.maximum(plan.t_room_lo_c[r][1:] - t[1:], 0.0) * dt))
+           for r, t in plan.t_room_c.items()}
+    out["dhw"] = float(np.sum(np.maximum(plan.t_dhw_lo_c[1:] - plan.t_dhw_c[1:], 0.0) * dt))
+    return out
 
 
 @dataclass(frozen=True)
@@ -70,6 +80,7 @@ class FlexAgent:
         self._pending = sorted(self.requests, key=lambda r: r.sent_utc)
         self._state: PlantState | None = None
         self._fc: Forecasts | None = None
+        self._plan: Plan | None = None
 
     def _bounds_problems(self) -> EnvelopeProblems:
         key = self.mpc.grid
@@ -89,22 +100,24 @@ class FlexAgent:
         return env
 
     def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
+        """Re-verify with the request as a hard constraint; refuse it if the building cannot
+        hold it or if it costs comfort the plan without it would not lose."""
         try:
             plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol)
         except SolveError as err:
             return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}"
-        for r, t in plan.t_room_c.items():
-            deficit = float(np.max(plan.t_room_lo_c[r] - t))
-            if deficit > MAX_ROOM_DEFICIT_K:
-                return f"room {r} would fall {deficit:.2f} K below its band"
-        deficit = float(np.max(plan.t_dhw_lo_c - plan.t_dhw_c))
-        if deficit > MAX_TANK_DEFICIT_K:
-            return f"the tank would fall {deficit:.2f} K below its band"
+        with_req, without = deficit_kh(plan), deficit_kh(self._plan)
+        for name, kh in with_req.items():
+            extra = kh - without[name]
+            limit = MAX_TANK_EXTRA_KH if name == "dhw" else MAX_ROOM_EXTRA_KH
+            if extra > limit:
+                what = "the tank" if name == "dhw" else f"room {name}"
+                return f"{what} would lose {extra:.2f} K·h more comfort than without it"
         return None
 
     def after_plan(self, state: PlantState, fc: Forecasts, plan: Plan) -> Plan:
         """Publish this cycle's envelope, take the requests due, re-solve if one was accepted."""
-        self._state, self._fc = state, fc
+        self._state, self._fc, self._plan = state, fc, plan
         env = self.envelope(plan, fc)
         t0 = fc.t0_utc
         accepted = False
