@@ -119,7 +119,7 @@ def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict
 
 def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *,
              start=None, days: int | None = None, seed: int | None = None,
-             flex_requests: tuple = (), progress=None) -> dict:
+             flex_requests: tuple = (), dso_random: int = 0, progress=None) -> dict:
     """Run the virtual experiment and write kpis.json, timeseries.csv and figures.
 
     One controller: files in ``out_dir``; several (``--compare``): ``out_dir/<controller>/`` plus
@@ -135,8 +135,11 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
     scn = load_scenario(scenario, start=start, days=days, seed=seed)
     site = load_site(scn.site_path)
     twin_params = load_twin_config(scn.twin_path)
+    from prosumer_daemon.simulation.flex_experiment import RandomDso
+
+    rnd = RandomDso(dso_random, seed=scn.seed) if dso_random else None
     exp = run_experiment(scn, site, twin_params, controllers, flex_requests=flex_requests,
-                         progress=progress)
+                         random_dso=rnd, progress=progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     rooms = list(site.room_names)

@@ -198,6 +198,8 @@ def simulate(
     flex_request: list[str] = typer.Option(
         [], help="START,END,POWER_KW[,SENT_AT] (ISO times with offset; repeatable); SENT_AT "
                  "defaults to 15:30 local on START's day"),
+    dso_random: int = typer.Option(0, min=0, help="the emulated DSO sends this many random "
+                                                 "requests (inside/outside the envelope)"),
 ) -> None:
     """Run the virtual experiment: controllers in closed loop with the digital twin."""
     from datetime import date
@@ -226,7 +228,7 @@ def simulate(
     requests = tuple(parse_flex_request(r) for r in flex_request)
     try:
         doc = root.simulate(scenario, names, out, start=d0, days=days, seed=seed,
-                            flex_requests=requests, progress=progress)
+                            flex_requests=requests, dso_random=dso_random, progress=progress)
     except (ProsumerError, ValueError) as err:
         _fail(err)
     typer.echo(root.comparison_table(doc))

@@ -46,6 +46,7 @@ class Setpoints:
     p_pv_limit_kw: float | None
     valid_from_utc: datetime
     valid_until_utc: datetime
+    p_flex_target_kw: float | None = None  # inside a DSO window: the aggregate to hold locally
 
     def to_dict(self) -> dict:
         d = asdict(self)

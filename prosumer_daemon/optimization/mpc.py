@@ -210,6 +210,10 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     limit = None
     if site.pv.curtailment and p_pv[0] > x.p_pv_hat_kw[0] + 1e-6:
         limit = float(-p_pv[0])
+    target = None
+    tr = ocp.tracking
+    if tr is not None and tr.steps and tr.steps[0] == 0 and ocp.p_track is not None:
+        target = float(ocp.p_track.value[0])
     sp = Setpoints(
         phi_sh_kw={n: float(phi[i, 0]) for i, n in enumerate(names)},
         p_sh_kw=float(p_sh[0]),
@@ -220,6 +224,7 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
         p_pv_limit_kw=limit,
         valid_from_utc=x.t0_utc,
         valid_until_utc=x.t0_utc + dt0 + LEASE_GRACE,
+        p_flex_target_kw=target,
     )
     return Plan(
         controller=controller, t0_utc=x.t0_utc, starts_utc=starts, dt_h=grid.dt_h,

@@ -39,7 +39,7 @@ from prosumer_daemon.forecasting.pv import PvForecaster
 from prosumer_daemon.forecasting.weather import WeatherForecaster
 from prosumer_daemon.identification.thermal import identify_room, identify_tank
 from prosumer_daemon.optimization.mpc import MpcController
-from prosumer_daemon.simulation.flex_experiment import FlexAgent, flex_kpis
+from prosumer_daemon.simulation.flex_experiment import FlexAgent, flex_kpis, flex_summary
 from prosumer_daemon.simulation.kpis import EvDeparture, kpis
 from prosumer_daemon.simulation.reference_data import (
     DATA_START_UTC,
@@ -164,7 +164,8 @@ def state_from(meas) -> PlantState:
 
 def command_from(sp: Setpoints) -> TwinCommand:
     return TwinCommand(phi_sh_kw=dict(sp.phi_sh_kw), dhw_on=sp.dhw_on, p_bat_kw=sp.p_bat_kw,
-                       p_ev_kw=sp.p_ev_kw, p_pv_limit_kw=sp.p_pv_limit_kw)
+                       p_ev_kw=sp.p_ev_kw, p_pv_limit_kw=sp.p_pv_limit_kw,
+                       p_flex_target_kw=sp.p_flex_target_kw)
 
 
 def setpoints_from_plan_step(plan: Plan, t0: datetime) -> Setpoints | None:
@@ -185,13 +186,14 @@ def setpoints_from_plan_step(plan: Plan, t0: datetime) -> Setpoints | None:
 class LoopController:
     """A controller with the fallback ladder: its own plan → previous plan's step → rules."""
 
-    def __init__(self, name: str, site: SiteParams, flex_requests=()):
+    def __init__(self, name: str, site: SiteParams, flex_requests=(), random_dso=None):
         self.name = name
         self.rules = RuleBasedController(site)
         self.main = self.rules if name == "baseline" else MpcController(site)
         self.last_plan: Plan | None = None
-        self.flex = (FlexAgent(site, self.main, list(flex_requests))
-                     if flex_requests and self.main is not self.rules else None)
+        wants = bool(flex_requests) or random_dso is not None
+        self.flex = (FlexAgent(site, self.main, list(flex_requests), random_dso=random_dso)
+                     if wants and self.main is not self.rules else None)
 
     def decide(self, state: PlantState, fc: Forecasts) -> tuple[Setpoints, str, float, str]:
         t = time.perf_counter()
@@ -398,7 +400,7 @@ class Experiment:
 
 def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
                    controllers: tuple[str, ...] = ("mpc",),
-                   flex_requests: tuple = (),
+                   flex_requests: tuple = (), random_dso=None,
                    progress: Callable[[str, int, int], None] | None = None) -> Experiment:
     """History → identification → each controller on a copy of the same twin (identical inputs).
 
@@ -441,15 +443,21 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
         done[0] = 0
         t = time.perf_counter()
         loop = LoopController("baseline" if c == "baseline" else "mpc", ident.site,
-                              flex_requests)
+                              flex_requests, random_dso)
         df, deps = run_loop(c, ident.site, copy.deepcopy(twin), scn, inputs, sessions,
                             copy.deepcopy(hist), scn.start_utc, scn.end_utc, tick(c, n_run),
                             controller=loop)
         k = kpis(df, list(site.room_names), STEP.total_seconds() / 3600, deps)
         flex = None
         if loop.flex is not None:
-            flex = flex_kpis(loop.flex, df, list(site.room_names))
+            # the same controller without any request: what the requests cost and changed
+            ref, _ = run_loop(c, ident.site, copy.deepcopy(twin), scn, inputs, sessions,
+                              copy.deepcopy(hist), scn.start_utc, scn.end_utc)
+            k["without_requests"] = {key: kpis(ref, list(site.room_names), 0.25)[key]
+                                     for key in ("emission_kg", "comfort_kh", "import_kwh")}
+            flex = flex_kpis(loop.flex, df, list(site.room_names), reference=ref)
             k["flex"] = flex
+            k["flex_summary"] = flex_summary(flex)
             k["envelope_s_median"] = (float(np.median(loop.flex.envelope_s))
                                       if loop.flex.envelope_s else None)
         runs[c] = RunResult(controller=c, timeseries=df, kpis=k, departures=deps,

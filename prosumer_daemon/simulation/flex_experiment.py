@@ -28,6 +28,8 @@ from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
 # the plan without it: per room, and for the tank
 MAX_ROOM_EXTRA_KH = 0.25
 MAX_TANK_EXTRA_KH = 0.5
+# a delivered request "kept comfort" if no room lost more than this during its window + rebound
+COMFORT_KEPT_KH = 0.1
 
 
 def deficit_kh(plan: Plan) -> dict[str, float]:
@@ -50,10 +52,29 @@ class ScriptedRequest:
     tolerance_kw: float | None = None
 
 
+@dataclass(frozen=True)
+class RandomDso:
+    """The emulated DSO sending ``count`` random requests, one every ``every_h`` hours from the
+    first cycle, ``inside_share`` of them sampled inside the current envelope (seeded)."""
+
+    count: int
+    seed: int = 0
+    every_h: float = 6.0
+    inside_share: float = 0.75
+
+
+@dataclass(frozen=True)
+class SampledRequest(ScriptedRequest):
+    """A request of the random DSO, with the answer the envelope predicts."""
+
+    expect: str | None = None
+
+
 @dataclass
 class RequestLog:
     request: ScriptedRequest
     request_id: uuid.UUID
+    expect: str | None = None
     decision: str = ""
     reason_code: str | None = None
     reason: str = ""
@@ -69,6 +90,7 @@ class FlexAgent:
     mpc: MpcController
     requests: list[ScriptedRequest]
     site_id: str = "virtual-site"
+    random_dso: RandomDso | None = None
     service: FlexService = field(init=False)
     logs: list[RequestLog] = field(default_factory=list)
     envelopes: int = 0
@@ -81,6 +103,9 @@ class FlexAgent:
         self._state: PlantState | None = None
         self._fc: Forecasts | None = None
         self._plan: Plan | None = None
+        self._rng = np.random.default_rng(self.random_dso.seed if self.random_dso else 0)
+        self._next_random: datetime | None = None
+        self._random_sent = 0
 
     def _bounds_problems(self) -> EnvelopeProblems:
         key = self.mpc.grid
@@ -121,10 +146,12 @@ class FlexAgent:
         env = self.envelope(plan, fc)
         t0 = fc.t0_utc
         accepted = False
+        self._sample_random(env, t0)
         while self._pending and self._pending[0].sent_utc <= t0:
             r = self._pending.pop(0)
             t = time.perf_counter()
-            log = RequestLog(request=r, request_id=uuid.uuid4())
+            log = RequestLog(request=r, request_id=uuid.uuid4(),
+                             expect=getattr(r, "expect", None))
             i = env.index_of(r.start_utc)
             if i is not None and i < env.n:
                 log.envelope_duration_h = duration_steps(env.bands, i, r.power_kw) * 0.25
@@ -146,6 +173,29 @@ class FlexAgent:
             self.mpc.set_windows(self._windows())
         return plan
 
+    def _sample_random(self, env: Envelope, t0: datetime) -> None:
+        d = self.random_dso
+        if d is None or self._random_sent >= d.count:
+            return
+        if self._next_random is None:
+            self._next_random = t0
+        if t0 < self._next_random:
+            return
+        from prosumer_daemon.flex.dso_emulator import sample_request
+
+        inside = self._rng.random() < d.inside_share
+        busy = [(s, e) for s, e, _, _ in self.service.windows()]
+        p = sample_request(env.message.model_dump(mode="json"), env.bands, self._rng, t0,
+                           inside=inside, busy=busy)
+        self._next_random = t0 + timedelta(hours=d.every_h)
+        if p is None:
+            return
+        self._random_sent += 1
+        m = p.message
+        self._pending.insert(0, SampledRequest(
+            datetime.fromisoformat(m["window_start"]), datetime.fromisoformat(m["window_end"]),
+            m["power_kw"], t0, None, p.expect))
+
     def _windows(self) -> list[TrackingWindow]:
         return [TrackingWindow(s, e, p, rid) for s, e, p, rid in self.service.windows()]
 
@@ -160,8 +210,13 @@ def _as_request(msg: dict):
     return FlexRequest.model_validate({k: v for k, v in msg.items() if v is not None})
 
 
-def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str]) -> list[dict]:
-    """Per request: decision, tracking error, energies, comfort during/after, end states."""
+def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
+              reference: pd.DataFrame | None = None) -> list[dict]:
+    """Per request: decision, tracking error, energies, comfort during/after, end states.
+
+    With ``reference`` (the same controller's run without requests, on identical inputs) the
+    comfort lost and the import after the window are also given relative to it — what the
+    request changed, not what the week did anyway (e.g. room 273's window openings)."""
     out = []
     starts = pd.DatetimeIndex(df["start_utc"])
     rebound = timedelta(hours=agent.site.flex.rebound_horizon_h)
@@ -169,6 +224,9 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str]) -> list[dict
         r = log.request
         e = {"window_start": r.start_utc.isoformat(), "window_end": r.end_utc.isoformat(),
              "power_kw": r.power_kw, "sent_at": r.sent_utc.isoformat(),
+             "expected": log.expect,
+             "as_expected": None if log.expect is None else
+             (log.decision if log.decision == "ACCEPTED" else log.reason_code) == log.expect,
              "decision": log.decision, "reason_code": log.reason_code, "reason": log.reason,
              "envelope_duration_h": log.envelope_duration_h,
              "request_to_setpoints_s": log.response_s}
@@ -199,6 +257,21 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str]) -> list[dict
                     np.max(c.baseline_kw[len(w):] + df[after]["p_fix_kw"].to_numpy(float)
                            [: len(c.baseline_kw[len(w):])], initial=0.0)),
             })
+            lost = {rm: e["comfort_during_kh"][rm] + e["comfort_after_kh"][rm] for rm in rooms}
+            if reference is not None:
+                rs = pd.DatetimeIndex(reference["start_utc"])
+                span = (rs >= r.start_utc) & (rs < r.end_utc + rebound)
+                aft = (rs >= r.end_utc) & (rs < r.end_utc + rebound)
+                lost = {rm: lost[rm] - _below(reference[span], rm) for rm in rooms}
+                e["comfort_lost_vs_without_kh"] = lost
+                e["import_after_kwh"] = float(df[after]["p_gtb_kw"].sum() * 0.25)
+                e["import_after_without_kwh"] = float(reference[aft]["p_gtb_kw"].sum() * 0.25)
+                e["import_peak_after_without_kw"] = (float(reference[aft]["p_gtb_kw"].max())
+                                                     if aft.any() else None)
+            comfort = max(lost.values())
+            e["delivered_within_tolerance"] = bool(len(err)) and bool(np.all(np.abs(err)
+                                                                            <= tol + 1e-9))
+            e["comfort_kept"] = comfort <= COMFORT_KEPT_KH
             reports = [m for m in agent.service.outbox if getattr(m, "type", "") ==
                        "FlexDeliveryReport" and m.request_id == log.request_id]
             if reports:
@@ -233,3 +306,16 @@ def _end_states(df: pd.DataFrame, end: datetime, rooms: list[str]) -> dict | Non
             "t_dhw_c": float(row["t_dhw_c"]), "t_dhw_above_lo_k": float(row["t_dhw_c"]
                                                                          - row["t_dhw_lo_c"]),
             "soc_bat_pct": float(row["soc_bat_pct"]), "soc_ev_pct": float(row["soc_ev_pct"])}
+
+
+def flex_summary(entries: list[dict]) -> dict:
+    """Counts over the requests of a run: answers as the envelope predicted, accepted, and the
+    share of accepted ones delivered within tolerance with comfort kept."""
+    acc = [e for e in entries if e["decision"] == "ACCEPTED"]
+    done = [e for e in acc if e.get("state") in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")]
+    good = [e for e in done if e.get("delivered_within_tolerance") and e.get("comfort_kept")]
+    judged = [e for e in entries if e.get("as_expected") is not None]
+    return {"requests": len(entries), "accepted": len(acc), "finished": len(done),
+            "delivered_ok": len(good),
+            "delivered_ok_share": (len(good) / len(done)) if done else None,
+            "as_expected": sum(bool(e["as_expected"]) for e in judged), "judged": len(judged)}

@@ -92,3 +92,15 @@ def test_energy_bounds_contain_the_mpc_trajectory(hour):
     assert np.all(b.p_min_kw <= b.p_down_kw + 1e-5) and np.all(b.p_up_kw <= b.p_max_kw + 1e-5)
     # the bounds are really apart: hours of flexibility
     assert b.upper_kwh[4] - b.lower_kwh[4] > 5.0
+
+
+def test_setpoints_carry_the_target_inside_a_window():
+    s = site()
+    ctl = MpcController(s)
+    fc = evening_forecasts()
+    ctl.set_windows([TrackingWindow(T0, T0 + timedelta(hours=2), 1.0, "r")])
+    plan = ctl.make_step(state(s, soc_ev=30, ev_connected=True), fc)
+    assert plan.setpoints.p_flex_target_kw == pytest.approx(1.0)
+    ctl.set_windows([TrackingWindow(T0 + timedelta(hours=1), T0 + timedelta(hours=2), 1.0)])
+    assert ctl.make_step(state(s, soc_ev=30, ev_connected=True), fc).setpoints \
+        .p_flex_target_kw is None

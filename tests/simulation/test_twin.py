@@ -634,3 +634,21 @@ def test_pv_truth_and_copies_for_the_experiment(exact):
     assert a == b and twin.measure() == clone.measure()
     twin.step(TwinCommand(p_bat_kw=5.0))
     assert twin.state().soc_bat_pct != clone.state().soc_bat_pct
+
+
+def test_grid_target_mode_holds_the_flexible_sum():
+    """During a DSO window the battery inverter balances SH, DHW, EV and PV to the target."""
+    from datetime import UTC, datetime
+
+    from prosumer_daemon.simulation.reference_data import load_ev_sessions, load_inputs
+    from prosumer_daemon.simulation.twin import DigitalTwin, TwinCommand, load_twin_config
+
+    start = datetime(2021, 11, 18, 10, 0, tzinfo=UTC)  # daytime: PV varies within the step
+    inputs = load_inputs(start, datetime(2021, 11, 19, tzinfo=UTC))
+    twin = DigitalTwin(load_twin_config("config/twin.example.yaml"), start, inputs,
+                       load_ev_sessions(start, datetime(2021, 11, 19, tzinfo=UTC)), seed=3)
+    rec = twin.step(TwinCommand(phi_sh_kw={"272": 1.0}, dhw_on=True, p_bat_kw=-5.0,
+                                p_flex_target_kw=1.5))
+    assert rec.p_net_kw - rec.p_fix_kw == pytest.approx(1.5, abs=1e-6)
+    free = twin.step(TwinCommand(phi_sh_kw={"272": 1.0}, dhw_on=True, p_bat_kw=0.0))
+    assert abs(free.p_net_kw - free.p_fix_kw - 1.5) > 0.1

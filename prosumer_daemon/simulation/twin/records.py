@@ -19,7 +19,9 @@ class TwinCommand:
     ``phi_sh_kw``: requested mean *thermal* power per room [kW] (missing rooms: 0), realised by
     PWM; ``dhw_on``: DHW heat pump on for the step; ``p_bat_kw`` / ``p_ev_kw``: AC power, charge
     > 0 (the EV's is ignored while it is away); ``p_pv_limit_kw``: inverter AC limit [kW, ≥ 0]
-    or None (no curtailment).
+    or None (no curtailment); ``p_flex_target_kw``: grid-target mode of the battery inverter
+    during a DSO window — it then sets its power every sub-step so that SH + DHW + battery + EV +
+    PV equals the target as far as its limits allow, and ``p_bat_kw`` is ignored.
     """
 
     phi_sh_kw: Mapping[str, float] = field(default_factory=dict)
@@ -27,6 +29,7 @@ class TwinCommand:
     p_bat_kw: float = 0.0
     p_ev_kw: float = 0.0
     p_pv_limit_kw: float | None = None
+    p_flex_target_kw: float | None = None
 
 
 @dataclass(frozen=True)

@@ -358,8 +358,7 @@ class DigitalTwin:
                     p_dhw = phi_dhw / hp.cop_carnot_fraction(dhw_hp.cop, t_w, t_src,
                                                              ambient_source=ambient_src)
             tank.advance(dt_h, v_mix, phi_dhw)
-            # electrical storage
-            p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
+            # electrical storage (the battery last: in grid-target mode it balances the rest)
             if self._ev_depart[k]:
                 acc.departures.append((self._time(k), self._ev.soc_pct))
             if self._ev_trip[k] > 0 and k > self._k0:
@@ -372,6 +371,11 @@ class DigitalTwin:
                 p_ev = self._ev.advance(0.0, dt_h)
             p_avail = float(self._pv_avail[i])
             p_pv = -min(p_avail, limit)
+            if cmd.p_flex_target_kw is None:
+                p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
+            else:  # the inverter holds the flexible assets' sum at the target, within its limits
+                p_bat = self._bat.advance(cmd.p_flex_target_kw - (p_sh + p_dhw + p_ev + p_pv),
+                                          dt_h)
             p_fix = float(self._p_fix[i])
             net = p_sh + p_dhw + p_bat + p_ev + p_pv + p_fix
             acc.add(phi, p_sh, phi_dhw, p_dhw, p_bat, p_ev, p_pv, p_avail, p_fix, net, t_amb,
