@@ -229,3 +229,22 @@ def envelope_from_scenario(config: str | Path, t0_utc: datetime, *, site_id: str
     plan = ctl.make_step(st, fc)
     bounds = EnvelopeProblems(site, ctl.grid).bounds(ctl.last_inputs, plan)
     return build_envelope(site, site_id, plan, bounds, fc, sequence=1), site
+
+
+def dso_emulator(folder: str | Path, *, cycles: int, interval_s: float, seed: int,
+                 inside_share: float = 0.75) -> dict:
+    """The emulated DSO on a file channel folder: one random request per new envelope, then a
+    check of every answer against what the envelope predicted."""
+    import time
+    from datetime import UTC
+    from datetime import datetime as dt
+
+    from adapters.dso.emulator import FileDso
+
+    dso = FileDso(folder, seed=seed, inside_share=inside_share)
+    for i in range(cycles):
+        dso.step(dt.now(UTC))
+        if i + 1 < cycles:
+            time.sleep(interval_s)
+    dso.step(dt.now(UTC))
+    return dso.ledger.check()

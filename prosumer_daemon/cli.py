@@ -1,5 +1,6 @@
 """The ``prosumer-daemon`` command line (typer). Thin: parses arguments, calls the composition root
-or pure functions, prints. Commands: check-config, plan, bench, identify, simulate."""
+or pure functions, prints. Commands: check-config, plan, bench, envelope, identify, simulate,
+dso-emulator."""
 
 from __future__ import annotations
 
@@ -154,6 +155,30 @@ def envelope(
 
         write_envelope_png(m, png, site.timezone)
         typer.echo(f"wrote {png}")
+
+
+@app.command("dso-emulator")
+def dso_emulator(
+    folder: Path = typer.Option(..., help="the building's file-channel folder (inbox/outbox)"),
+    cycles: int = typer.Option(10, min=1, help="how many times to look for a new envelope"),
+    interval_s: float = typer.Option(5.0, min=0.0, help="seconds between looks"),
+    seed: int = typer.Option(0, help="random requests are seeded"),
+    inside_share: float = typer.Option(0.75, min=0.0, max=1.0,
+                                       help="share of requests sampled inside the envelope"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the ledger here"),
+) -> None:
+    """Emulate the DSO: read published envelopes, send requests inside and outside them, check
+    every answer against what the envelope predicted."""
+    from prosumer_daemon import app as root
+
+    report = root.dso_emulator(folder, cycles=cycles, interval_s=interval_s, seed=seed,
+                               inside_share=inside_share)
+    typer.echo(f"sent {report['sent']}, answered {report['answered']}, as the envelope "
+               f"predicted {report['as_expected']}")
+    for r in report["requests"]:
+        typer.echo(f"  {r['request_id']}: expected {r['expect']}, got {r['got']}")
+    if json_out is not None:
+        json_out.write_text(json.dumps(report, indent=1) + "\n")
 
 
 @app.command()

@@ -1,0 +1,32 @@
+"""The emulated DSO against the file channel and the FlexService: requests sampled inside the
+envelope are accepted, outside ones rejected with the reason the envelope predicts."""
+
+from datetime import timedelta
+
+from test_dso_pump import T0, make_envelope  # noqa: F401  (shared helpers)
+
+from adapters.dso.emulator import FileDso
+from adapters.dso.files import FileChannel
+from adapters.dso.pump import publish_envelope, pump
+from prosumer_daemon.domain.params import FlexParams
+from prosumer_daemon.flex.service import FlexService
+
+
+def test_emulated_dso_round_trip(tmp_path):
+    chan = FileChannel(tmp_path, settle_s=0.0)
+    svc = FlexService("ch-umar", FlexParams(min_lead_time_min=15))
+    dso = FileDso(tmp_path, seed=4, inside_share=0.5)
+    for k in range(12):
+        now = T0 + timedelta(minutes=15 * k)
+        env = make_envelope(t0=now)
+        svc.publish(env)
+        publish_envelope(chan, svc, env)
+        dso.step(now)
+        pump(chan, svc, now)
+    dso.step(T0 + timedelta(hours=3))
+    report = dso.ledger.check()
+    assert report["sent"] >= 8
+    assert report["answered"] == report["sent"]
+    assert report["as_expected"] == report["sent"], report["requests"]
+    expects = {r["expect"] for r in report["requests"]}
+    assert "ACCEPTED" in expects and expects - {"ACCEPTED"}
