@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import uuid
 from datetime import datetime
 from pathlib import Path
 
@@ -19,7 +20,8 @@ from prosumer_daemon.flex.dso_emulator import Ledger, Planned, sample_request
 class FileDso:
     """One emulated DSO working on the folder ``root`` of a FileChannel."""
 
-    def __init__(self, root: Path | str, seed: int = 0, inside_share: float = 0.75):
+    def __init__(self, root: Path | str, seed: int = 0, inside_share: float = 0.75,
+                 script: list[dict] | None = None):
         self.root = Path(root)
         self.inbox, self.outbox = self.root / "inbox", self.root / "outbox"
         self.inbox.mkdir(parents=True, exist_ok=True)
@@ -29,6 +31,7 @@ class FileDso:
         self.ledger = Ledger()
         self._seen: set[str] = set()
         self._last_envelope: str | None = None
+        self._script = list(script or [])
 
     def latest_envelope(self) -> dict | None:
         p = self.outbox / "envelope-latest.json"
@@ -69,6 +72,22 @@ class FileDso:
         if env is None or env["envelope_id"] == self._last_envelope:
             return None
         self._last_envelope = env["envelope_id"]
+        if self._script:  # scripted requests go out with the first envelope seen
+            sent = None
+            for item in self._script:
+                msg = {"type": "FlexRequest", "schema_version": "1.0",
+                       "sent_at": now.isoformat(), "site_id": env["site_id"],
+                       "request_id": item.get("request_id") or str(uuid.uuid4()),
+                       "revision": int(item.get("revision", 1)),
+                       "envelope_id": env["envelope_id"],
+                       "window_start": item["window_start"], "window_end": item["window_end"],
+                       "power_kw": float(item["power_kw"])}
+                if item.get("tolerance_kw") is not None:
+                    msg["tolerance_kw"] = float(item["tolerance_kw"])
+                sent = Planned(msg, item.get("expect", "ACCEPTED"))
+                self.send(sent)
+            self._script = []
+            return sent
         bands = Bands.from_lists([[tuple(b) for b in row] for row in env["bands"]],
                                  np.array([s["dt_h"] for s in env["steps"]], float))
         planned = sample_request(env, bands, self.rng, now,

@@ -30,3 +30,23 @@ def test_emulated_dso_round_trip(tmp_path):
     assert report["as_expected"] == report["sent"], report["requests"]
     expects = {r["expect"] for r in report["requests"]}
     assert "ACCEPTED" in expects and expects - {"ACCEPTED"}
+
+
+def test_scripted_requests(tmp_path):
+    chan = FileChannel(tmp_path, settle_s=0.0)
+    svc = FlexService("ch-umar", FlexParams(min_lead_time_min=15))
+    start = T0 + timedelta(hours=2)
+    script = [{"window_start": start.isoformat(),
+               "window_end": (start + timedelta(hours=1)).isoformat(), "power_kw": 1.0},
+              {"window_start": start.isoformat(),
+               "window_end": (start + timedelta(hours=1)).isoformat(), "power_kw": 99.0,
+               "expect": "POWER_LIMIT"}]
+    dso = FileDso(tmp_path, script=script)
+    env = make_envelope(t0=T0)
+    svc.publish(env)
+    publish_envelope(chan, svc, env)
+    dso.step(T0)
+    pump(chan, svc, T0)
+    dso.step(T0 + timedelta(minutes=1))
+    rep = dso.ledger.check()
+    assert rep["sent"] == 2 and rep["as_expected"] == 2, rep

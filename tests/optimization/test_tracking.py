@@ -5,6 +5,8 @@ from datetime import datetime, timedelta
 import numpy as np
 import pytest
 from factories import UTC, forecasts, site, state
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from test_ocp import check_balance_and_limits, evening_forecasts
 
 from prosumer_daemon.domain.timegrid import TimeGrid
@@ -73,25 +75,34 @@ def test_verify_rejects_what_the_building_cannot_hold():
     assert np.all(np.abs(ok.p_flex_kw[inside] - 2.0) <= 0.5 + 1e-6)
 
 
-@pytest.mark.parametrize("hour", [3, 14])
-def test_energy_bounds_contain_the_mpc_trajectory(hour):
-    s = site()
-    ctl = MpcController(s)
+_S = site()
+_CTL = MpcController(_S)
+_ENV = EnvelopeProblems(_S, _CTL.grid)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(hour=st.integers(0, 23), t_room=st.floats(19.0, 25.0), t_dhw=st.floats(40.0, 62.0),
+       soc_bat=st.floats(0.0, 100.0), soc_ev=st.floats(0.0, 100.0), plugged=st.integers(0, 96),
+       ghi=st.floats(0.0, 500.0))
+def test_energy_bounds_contain_the_mpc_trajectory(hour, t_room, t_dhw, soc_bat, soc_ev, plugged,
+                                                   ghi):
+    """Property: E↓ ≤ baseline ≤ E↑ and E↓ ≤ E↑ at every boundary, for random states."""
+    s, ctl, env = _S, _CTL, _ENV
     t0 = datetime(2021, 11, 15, hour, tzinfo=UTC)
-    conn = np.r_[np.ones(30), np.zeros(66)]
-    fc = forecasts(t0, connected=conn, draws=np.tile([0.0, 10.0, 0.0, 0.0], 24))
-    st = state(s, soc_ev=40, ev_connected=True)
-    plan = ctl.make_step(st, fc)
-    env = EnvelopeProblems(s, ctl.grid)
+    conn = np.r_[np.ones(plugged), np.zeros(96 - plugged)]
+    fc = forecasts(t0, connected=conn, ghi=ghi, draws=np.tile([0.0, 10.0, 0.0, 0.0], 24))
+    st_ = state(s, t_room=t_room, t_dhw=t_dhw, soc_bat=soc_bat, soc_ev=soc_ev,
+                ev_connected=plugged > 0)
+    plan = ctl.make_step(st_, fc)
     assert env.is_dpp()
-    b = env.bounds(prepare_inputs(s, ctl.grid, st, fc), plan)
+    b = env.bounds(prepare_inputs(s, ctl.grid, st_, fc), plan)
     assert np.all(b.lower_kwh <= b.baseline_cum_kwh + 1e-6)
     assert np.all(b.baseline_cum_kwh <= b.upper_kwh + 1e-6)
     assert np.all(b.lower_kwh <= b.upper_kwh + 1e-9)
     assert b.upper_kwh[0] == b.lower_kwh[0] == 0.0
     assert np.all(b.p_min_kw <= b.p_down_kw + 1e-5) and np.all(b.p_up_kw <= b.p_max_kw + 1e-5)
-    # the bounds are really apart: hours of flexibility
-    assert b.upper_kwh[4] - b.lower_kwh[4] > 5.0
+    # the bounds are really apart: the battery alone gives kWh of room within the first hour
+    assert b.upper_kwh[4] - b.lower_kwh[4] > 1.0
 
 
 def test_setpoints_carry_the_target_inside_a_window():
