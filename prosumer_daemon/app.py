@@ -232,19 +232,460 @@ def envelope_from_scenario(config: str | Path, t0_utc: datetime, *, site_id: str
 
 
 def dso_emulator(folder: str | Path, *, cycles: int, interval_s: float, seed: int,
-                 inside_share: float = 0.75) -> dict:
+                 inside_share: float = 0.75, script: str | Path | None = None) -> dict:
     """The emulated DSO on a file channel folder: one random request per new envelope, then a
     check of every answer against what the envelope predicted."""
+    import json
     import time
     from datetime import UTC
     from datetime import datetime as dt
 
     from adapters.dso.emulator import FileDso
+    from prosumer_daemon.errors import ConfigError
 
-    dso = FileDso(folder, seed=seed, inside_share=inside_share)
+    items = None
+    if script is not None:
+        try:
+            items = json.loads(Path(script).read_text())
+            assert isinstance(items, list)
+        except (OSError, ValueError, AssertionError) as err:
+            raise ConfigError(f"{script}: a JSON list of requests is needed ({err})") from err
+    dso = FileDso(folder, seed=seed, inside_share=inside_share, script=items)
     for i in range(cycles):
         dso.step(dt.now(UTC))
         if i + 1 < cycles:
             time.sleep(interval_s)
     dso.step(dt.now(UTC))
     return dso.ledger.check()
+
+
+# --- the daemon: cycle wiring, demo, once, run (issue 5) --------------------------------------
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _repo_file(rel: str) -> Path:
+    """A shipped config file: relative to the working directory, else to the source tree."""
+    p = Path(rel)
+    return p if p.exists() else REPO / rel
+
+
+def guard_for(site: SiteParams, point_maps) -> object:
+    """The Guard with the site's device limits intersected with the point maps' min/max."""
+    from prosumer_daemon.runtime.guard import Guard, limits_from_site
+
+    pv_max = max((pm.points["p_pv_limit_kw"].max or 0.0 for pm in point_maps
+                  if "p_pv_limit_kw" in pm.points), default=None)
+    limits = limits_from_site(site, pv_max if pv_max is not None else 0.0)
+    if pv_max is None:
+        limits.pop("p_pv_limit_kw")
+    for pm in point_maps:
+        for name, p in pm.points.items():
+            if name in limits:
+                lo, hi = limits[name]
+                lo = lo if p.min is None else max(lo, p.min)
+                hi = hi if p.max is None else min(hi, p.max)
+                limits[name] = (lo, max(lo, hi))
+    return Guard(limits)
+
+
+def routes_for(devices_and_maps) -> list:
+    """A DeviceRoute per (device, point map): its writable points; heartbeat wrap from its type."""
+    from prosumer_daemon.runtime.cycle import DeviceRoute
+
+    routes = []
+    for dev, pm in devices_and_maps:
+        pts = frozenset(n for n, p in pm.points.items() if p.writable)
+        hb = pm.points.get("heartbeat")
+        mod = 2**16 if hb is not None and hb.type in ("UINT", "INT") else 2**32
+        routes.append(DeviceRoute(dev, pts, mod))
+    return routes
+
+
+class FlexStage:
+    """The envelope phase: FlexAgent (envelope + FlexService) and a FlexChannel; publishes the
+    envelope and answers the channel's requests (``adapters.dso.pump``)."""
+
+    def __init__(self, site: SiteParams, mpc: MpcController, channel=None, site_id: str = "site",
+                 latest_path: Path | None = None):
+        from prosumer_daemon.simulation.flex_experiment import FlexAgent
+
+        self.agent = FlexAgent(site, mpc, [], site_id=site_id)
+        self.channel, self.latest_path = channel, latest_path
+
+    def __call__(self, state, forecasts, plan, t0_utc, publish: bool):
+        from adapters.dso.pump import pump
+
+        plan = self.agent.after_plan(state, forecasts, plan)
+        env = self.agent.service.latest
+        msg = env.message.model_dump(mode="json")
+        if publish and self.channel is not None:
+            self.channel.publish(msg)
+            actions = pump(self.channel, self.agent.service, t0_utc)
+            if any(a.detail == "ACCEPTED" for a in actions):
+                self.agent.mpc.set_windows(self.agent._windows())
+        if publish and self.latest_path is not None:
+            import json
+
+            self.latest_path.write_text(json.dumps(msg, indent=1) + "\n")
+        return plan, {"envelope_id": str(env.id), "sequence": msg.get("sequence"),
+                      "valid_from": msg.get("valid_from"), "valid_until": msg.get("valid_until"),
+                      "upper_kwh_end": float(env.upper_kwh[-1]),
+                      "lower_kwh_end": float(env.lower_kwh[-1]),
+                      "baseline_kwh_end": float(env.baseline_cum_kwh[-1])}
+
+
+def _log_to(path: Path, level: str = "INFO"):
+    """structlog JSON lines (and stdlib logging) into ``path`` instead of stderr."""
+    import logging
+
+    import structlog
+
+    from prosumer_daemon.runtime.logging import configure
+
+    configure(json=True, level=level)
+    fh = path.open("a", encoding="utf-8", buffering=1)
+    structlog.configure(logger_factory=structlog.PrintLoggerFactory(file=fh))
+    root = logging.getLogger()
+    root.handlers = [logging.StreamHandler(fh)]
+    for noisy in ("asyncua", "pymodbus"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
+    return fh
+
+
+def _plain_opcua(pm):
+    """The example PLC map without security (the simulated PLC offers None)."""
+    return pm.with_device(security=pm.device.security.model_copy(
+        update={"policy": "None", "username_env": None, "password_env": None}))
+
+
+def demo_line(res, rec=None) -> str:
+    """One line per cycle for the live view."""
+    st = res.state
+    rooms = "/".join(f"{v:.1f}" for v in st.t_room_c.values()) if st else "-"
+    solve = "" if res.report is None else f"{res.report.wall_s:5.2f}s"
+    n_ok = sum(s.ok for d in res.written.values() for s in d.values())
+    n = sum(len(d) for d in res.written.values())
+    ver = "ok" if res.written and all(res.verified.values()) else "--"
+    grid = "" if rec is None else f" grid {rec.p_net_kw:+5.1f} kW"
+    deg = f" degraded {len(res.degraded)}" if res.degraded else ""
+    return (f"{res.t0_utc:%Y-%m-%d %H:%M}Z {res.level:<13} {solve:>6}  rooms {rooms} °C  "
+            f"tank {st.t_dhw_c:4.1f} °C  bat {st.soc_bat_pct:4.1f} %  EV {st.soc_ev_pct:4.1f} %"
+            f"{' plugged' if st.ev_connected else '        '}{grid}  written {n_ok}/{n} "
+            f"read-back {ver}{deg}")
+
+
+async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
+                   cycles: int | None = None, seed: int | None = None, history_days: int = 7,
+                   echo=print) -> dict:
+    """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
+
+    Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
+    ModbusDevice, SqlAuditStore, FileChannel, the Cycle; only the trigger is simulated. The
+    controller's models are identified from ``history_days`` of twin history under the
+    rule-based controller (as the virtual experiment does). Returns kpis.
+    """
+    import json
+    import time as _time
+    from dataclasses import replace
+    from datetime import timedelta
+
+    import pandas as pd
+
+    from adapters.dso.files import FileChannel
+    from adapters.historian_sql import (
+        SqlAuditStore,
+        SqlHistorian,
+        load_mapping,
+        make_engine,
+        write_measurements,
+    )
+    from adapters.modbus.device import ModbusDevice
+    from adapters.opcua.device import OpcUaDevice
+    from adapters.points import load_point_map
+    from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
+    from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
+    from prosumer_daemon.runtime.forecast_source import HistorianForecasts
+    from prosumer_daemon.runtime.scheduler import SimulatedTrigger
+    from prosumer_daemon.simulation import plant_link
+    from prosumer_daemon.simulation.experiment import (
+        STEP,
+        ForecastBuilder,
+        History,
+        _add_bands,
+        _row,
+        identify_site,
+        run_history,
+        state_from,
+    )
+    from prosumer_daemon.simulation.kpis import kpis
+    from prosumer_daemon.simulation.reference_data import load_ev_sessions, load_inputs
+    from prosumer_daemon.simulation.scenario_config import load_scenario
+    from prosumer_daemon.simulation.twin import DigitalTwin, load_twin_config
+
+    wall0 = _time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl"):
+        (out / stale).unlink(missing_ok=True)
+    logfile = _log_to(out / "daemon.log.jsonl")
+    n_cycles = cycles if cycles is not None else int(round(days * 96))
+    scn = load_scenario("nov-2021", seed=seed)
+    start = scn.start_utc
+    end = start + n_cycles * STEP
+    scn = replace(scn, history_start_utc=start - timedelta(days=history_days), end_utc=end)
+    site = load_site(scn.site_path)
+    rooms = list(site.room_names)
+    horizon = timedelta(minutes=sum(site.horizon.step_minutes))
+    inputs = load_inputs(scn.history_start_utc - timedelta(days=8), end + horizon
+                         + timedelta(days=1))
+    sessions = load_ev_sessions(scn.history_start_utc - timedelta(days=2),
+                                end + horizon + timedelta(days=1))
+    twin = DigitalTwin(load_twin_config(scn.twin_path), scn.history_start_utc, inputs, sessions,
+                       seed=scn.seed)
+    # what the historian already holds: reference inputs before the history, then the twin's
+    # measurements under the building's rule-based controller for ``history_days``
+    hist = History(pd.date_range(inputs.index[0], inputs.index[-1], freq=STEP))
+    pre = inputs.loc[: scn.history_start_utc - STEP]
+    for col in ("p_fix_kw", "dhw_draw_l", "t_amb_c", "ghi_w_per_m2"):
+        hist.data[col][: len(pre)] = pre[col].to_numpy(float)
+    hist.data["p_pv_kw"][: len(pre)] = -twin.pv_available_kw(pre.index[0].to_pydatetime(),
+                                                                len(pre))
+    history = run_history(site, twin, scn, inputs, sessions, hist)
+    ident = identify_site(site, history)
+    site = ident.site
+    (out / "identification.json").write_text(json.dumps(ident.report, indent=1) + "\n")
+    i_start = hist.pos[pd.Timestamp(start)]
+    engine = make_engine(f"sqlite:///{out / 'historian.sqlite'}")
+    mapping = load_mapping(_repo_file("config/historian.example.yaml"))
+    write_measurements(engine, mapping, plant_link.history_rows(
+        hist.index[:i_start].to_pydatetime(), {c: hist.data[c][:i_start]
+                                                 for c in History.COLUMNS}), create=True)
+    historian = SqlHistorian(engine, mapping)
+    audit = SqlAuditStore(make_engine(f"sqlite:///{out / 'audit.sqlite'}"),
+                          retention_days=400)
+    builder = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=False)
+    forecasts = HistorianForecasts(builder, historian)
+    mpc = MpcController(site)
+    flex = FlexStage(site, mpc, FileChannel(out / "dso"), site_id="demo-site",
+                     latest_path=out / "envelope-latest.json")
+    opc_map = _plain_opcua(load_point_map(_repo_file("config/points/plc-opcua.example.yaml")))
+    mb_map = load_point_map(_repo_file("config/points/inverter-modbus.example.yaml"))
+    rules = RuleBasedController(site)
+    local = RuleBasedController(site)  # the PLC's own local control when it ignores us
+    rows: list[dict] = []
+    tracker = plant_link.DepartureTracker(site, builder.target)
+    pv_max = mb_map.points["p_pv_limit_kw"].max
+    async with SimOpcUaServer(opc_map) as plc, SimModbusServer(mb_map) as inv:
+        plc_dev = OpcUaDevice(plc.point_map)
+        inv_dev = ModbusDevice(inv.point_map.with_device(timeout_s=1.0))
+        maps = [plc.point_map, inv.point_map]
+        cycle = Cycle(site, historian=historian, forecasts=forecasts, controller=mpc,
+                      rules=rules, guard=guard_for(site, maps),
+                      routes=routes_for([(plc_dev, plc.point_map), (inv_dev, inv.point_map)]),
+                      audit=audit, envelope=flex,
+                      options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0))
+        last_hb: dict[str, int | None] = {"plc": None, "inv": None}
+
+        async def one(t0):
+            meas = twin.measure()
+            row_in = inputs.loc[pd.Timestamp(t0)]
+            write_measurements(engine, mapping, plant_link.measurement_rows(
+                t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"]))
+            res = await cycle.run(t0)
+            pv = {n: await plc.get(n) for n, p in plc.map.points.items() if p.writable}
+            iv = {n: inv.get(n) for n, p in inv.map.points.items() if p.writable}
+            c_plc = plant_link.command_from_points(pv, rooms, t0, last_hb["plc"])
+            c_inv = plant_link.command_from_points(iv, rooms, t0, last_hb["inv"], pv_max)
+            last_hb["plc"], last_hb["inv"] = int(pv["heartbeat"]), int(iv["heartbeat"])
+            fc = res.forecasts
+            fb = local.make_step(state_from(meas), fc).setpoints if fc is not None else None
+            plc_cmd = c_plc or (plant_link.TwinCommand(phi_sh_kw=dict(fb.phi_sh_kw),
+                                                       dhw_on=fb.dhw_on) if fb else None)
+            inv_cmd = c_inv or plant_link.TwinCommand(
+                p_bat_kw=fb.p_bat_kw if fb else 0.0, p_ev_kw=fb.p_ev_kw if fb else 0.0)
+            cmd = plant_link.TwinCommand(
+                phi_sh_kw=dict(plc_cmd.phi_sh_kw) if plc_cmd else {}, dhw_on=bool(
+                    plc_cmd and plc_cmd.dhw_on), p_bat_kw=inv_cmd.p_bat_kw,
+                p_ev_kw=inv_cmd.p_ev_kw, p_pv_limit_kw=inv_cmd.p_pv_limit_kw)
+            rec = twin.step(cmd, 15)
+            write_measurements(engine, mapping, plant_link.step_rows(t0, rec))
+            flex.agent.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
+            tracker.observe(t0, meas.truth or meas, rec)
+            sp = plant_link.setpoints_from_command(cmd, t0)
+            solve_s = res.report.wall_s if res.report is not None else float("nan")
+            status = res.report.status if res.report is not None else "none"
+            p_fc = float(fc.p_pv_kw[0]) if fc is not None else float("nan")
+            row = _row(t0, rec, sp, row_in, res.level, solve_s, status, p_fc)
+            row["plc_local_control"] = c_plc is None
+            row["inverter_local_control"] = c_inv is None
+            rows.append(row)
+            echo(demo_line(res, rec))
+
+        try:
+            await SimulatedTrigger(start).serve(one, cycles=n_cycles)
+        finally:
+            await cycle.close()
+    df = _add_bands(pd.DataFrame(rows), site)
+    k = kpis(df, rooms, STEP.total_seconds() / 3600, tracker.departures)
+    k["wall_s"] = _time.perf_counter() - wall0
+    k["ev_departure_details"] = [d.__dict__ for d in tracker.departures]
+    k["audit_records"] = audit.count()
+    k["envelopes"] = flex.agent.envelopes
+    (out / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
+    df.to_csv(out / "timeseries.csv", index=False)
+    _figures(df, rooms, out, f"demo: {start:%Y-%m-%d}, {n_cycles} cycles")
+    logfile.close()
+    import structlog
+
+    structlog.reset_defaults()
+    return {"controllers": {"mpc (demo)": {"kpis": k}}, "kpis": k, "out": str(out)}
+
+
+def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = ""):
+    """The production Cycle from a daemon config (``runtime/daemon_config.py``): SqlHistorian
+    and SqlAuditStore from the environment, one OPC UA / Modbus device per point map, the
+    forecast table + historian persistence as forecasts, the file channel if configured."""
+    import pandas as pd
+
+    from adapters.dso.files import FileChannel
+    from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
+    from adapters.modbus.device import ModbusDevice
+    from adapters.opcua.device import OpcUaDevice
+    from adapters.points import load_point_map
+    from prosumer_daemon.errors import DataError
+    from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
+    from prosumer_daemon.runtime.daemon_config import load_daemon_config
+    from prosumer_daemon.runtime.forecast_source import HistorianForecasts, table_scenario
+    from prosumer_daemon.simulation.experiment import ForecastBuilder
+
+    cfg = load_daemon_config(config)
+    site = load_site(cfg.site)
+    mapping = load_mapping(cfg.historian)
+    c, a = mapping.connection, mapping.audit
+    engine = engine_from_env(c.url, url_env=c.url_env, password_env=c.password_env,
+                             credentials_env=c.credentials_env,
+                             connect_timeout_s=c.connect_timeout_s)
+    audit_engine = engine if a is None else engine_from_env(
+        a.url, url_env=a.url_env, password_env=a.password_env, credentials_env=a.credentials_env,
+        connect_timeout_s=a.connect_timeout_s)
+    audit = SqlAuditStore(audit_engine, "prosumer_audit" if a is None else a.table,
+                          retention_days=None if a is None else a.retention_days)
+    historian = SqlHistorian(engine, mapping)
+    try:
+        table = pd.read_csv(cfg.forecast_table, index_col="time_utc", parse_dates=True)
+        table.index = pd.DatetimeIndex(table.index, tz="UTC") if table.index.tz is None \
+            else table.index.tz_convert("UTC")
+    except (OSError, ValueError, KeyError) as err:
+        raise DataError(f"{cfg.forecast_table}: cannot read the forecast table: {err}") from err
+    scn = table_scenario(site.timezone)
+    builder = ForecastBuilder(site, scn, table, [], None, perfect=False)
+    maps = [load_point_map(p) for p in cfg.points]
+    devices = [(OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm), pm)
+               for pm in maps]
+    mpc = MpcController(site)
+    channel = FileChannel(cfg.dso_folder) if cfg.dso_folder is not None else None
+    flex = FlexStage(site, mpc, channel, site_id=cfg.site_id)
+    cycle = Cycle(site, historian=historian, forecasts=HistorianForecasts(builder, historian),
+                  controller=mpc, rules=RuleBasedController(site), guard=guard_for(site, maps),
+                  routes=routes_for(devices), audit=audit, envelope=flex,
+                  options=CycleOptions(site_id=cfg.site_id, solve_deadline_s=cfg.solve_deadline_s,
+                                       dry_run=dry_run, cycle_id_suffix=suffix))
+    return cycle, cfg
+
+
+def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = None):
+    """One cycle now (or at ``at``); returns the CycleResult."""
+    import asyncio
+    from datetime import UTC
+
+    from prosumer_daemon.runtime.scheduler import current_slot
+
+    t0 = current_slot(at or datetime.now(UTC))
+    cycle, _ = build_daemon(config, dry_run=dry_run,
+                            suffix="" if dry_run else f"-once{int(datetime.now(UTC).timestamp())}")
+
+    async def go():
+        try:
+            return await cycle.run(t0)
+        finally:
+            await cycle.close()
+
+    return asyncio.run(go())
+
+
+def once_summary(res) -> str:
+    """What a cycle wrote (or, in a dry run, would write), per device and point."""
+    lines = [f"cycle {res.cycle_id}: level {res.level} ({res.reason}); setpoints from "
+             f"{res.source or 'nothing'}" + (" — DRY RUN, nothing written" if res.dry_run else "")]
+    for k, v in res.degraded.items():
+        lines.append(f"  degraded {k}: {v}")
+    for a in res.adjustments:
+        lines.append(f"  guard: {a}")
+    for name, v in sorted(res.values.items()):
+        got = [f"{d}: {'ok' if s[name].ok else s[name].error} (read back {s[name].value})"
+               for d, s in res.written.items() if name in s]
+        lines.append(f"  {name:<22} {v!s:>12}  " + ("; ".join(got) if got else
+                                                    ("would write" if res.dry_run else "")))
+    for d, e in res.device_errors.items():
+        lines.append(f"  device {d}: {e}")
+    lines.append("  timings " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in
+                                          res.timings_s.items()))
+    return "\n".join(lines)
+
+
+def serve(config: str | Path, *, cycles: int | None = None) -> int:
+    """The service: APScheduler cron at :00/:15/:30/:45 UTC, sd_notify READY/WATCHDOG/STATUS,
+    the status file, site-config hot reload keeping the last good version."""
+    import asyncio
+
+    from prosumer_daemon.runtime.health import Notifier, write_status
+    from prosumer_daemon.runtime.logging import configure
+    from prosumer_daemon.runtime.reload import ConfigReloader
+    from prosumer_daemon.runtime.scheduler import CycleScheduler
+
+    configure(json=True)
+    cycle, cfg = build_daemon(config)
+    reloader = ConfigReloader(cfg.site)
+    notifier = Notifier()
+    sched = CycleScheduler(grace_s=cfg.grace_s)
+
+    async def one(t0):
+        r = reloader.poll()
+        if r.reloaded:
+            site = reloader.current()
+            cycle.site = site
+            cycle.controller.rebuild(site)
+        res = await cycle.run(t0)
+        notifier.status(f"cycle {res.cycle_id}: {res.level}")
+        if cfg.status_file is not None:
+            try:
+                write_status(cfg.status_file, last_cycle_utc=t0, fallback_level=res.level,
+                             sources={"historian": not any(
+                                 "unavailable" in v for v in res.degraded.values()),
+                                 **{f"device:{d}": d not in res.device_errors
+                                    for d in (r.device.name for r in cycle.routes)},
+                                 "audit": bool(res.audit_ok)},
+                             extra={"cycle_id": res.cycle_id, "degraded": sorted(res.degraded)})
+            except OSError as err:  # the status file is for the operator; never stop for it
+                cycle.log.warning("status_file_failed", error=str(err))
+
+    async def main() -> int:
+        interval = notifier.watchdog_interval_s()
+
+        async def pet():
+            while True:
+                notifier.watchdog()
+                await asyncio.sleep(interval)
+
+        dog = asyncio.create_task(pet()) if interval else None
+        notifier.ready()
+        try:
+            return await sched.serve(one, cycles)
+        finally:
+            notifier.stopping()
+            if dog is not None:
+                dog.cancel()
+            await cycle.close()
+
+    return asyncio.run(main())

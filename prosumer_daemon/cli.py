@@ -166,13 +166,19 @@ def dso_emulator(
     inside_share: float = typer.Option(0.75, min=0.0, max=1.0,
                                        help="share of requests sampled inside the envelope"),
     json_out: Path | None = typer.Option(None, "--json", help="write the ledger here"),
+    script: Path | None = typer.Option(None, help="JSON list of requests {window_start, "
+                                                  "window_end, power_kw[, tolerance_kw, expect]} "
+                                                  "sent with the first envelope"),
 ) -> None:
-    """Emulate the DSO: read published envelopes, send requests inside and outside them, check
-    every answer against what the envelope predicted."""
+    """Emulate the DSO: read published envelopes, send scripted requests or random ones inside
+    and outside them, check every answer against what was expected."""
     from prosumer_daemon import app as root
 
-    report = root.dso_emulator(folder, cycles=cycles, interval_s=interval_s, seed=seed,
-                               inside_share=inside_share)
+    try:
+        report = root.dso_emulator(folder, cycles=cycles, interval_s=interval_s, seed=seed,
+                                   inside_share=inside_share, script=script)
+    except ProsumerError as err:
+        _fail(err)
     typer.echo(f"sent {report['sent']}, answered {report['answered']}, as the envelope "
                f"predicted {report['as_expected']}")
     for r in report["requests"]:
@@ -258,6 +264,60 @@ def simulate(
         _fail(err)
     typer.echo(root.comparison_table(doc))
     typer.echo(f"wrote {out}")
+
+
+@app.command()
+def demo(
+    days: float = typer.Option(1.0, min=0.01, help="simulated days (96 cycles per day)"),
+    out: Path = typer.Option(Path("demo-output"), help="output folder"),
+    cycles: int | None = typer.Option(None, min=1, help="run this many cycles instead of --days"),
+    seed: int | None = typer.Option(None, help="twin and forecast seed"),
+) -> None:
+    """The daemon end to end on embedded defaults: digital twin, simulated PLC (OPC UA) and
+    inverter (Modbus TCP) on 127.0.0.1, a SQLite historian, the real cycle in simulated time."""
+    import asyncio
+
+    from prosumer_daemon import app as root
+
+    try:
+        doc = asyncio.run(root.run_demo(out, days, cycles=cycles, seed=seed, echo=typer.echo))
+    except (ProsumerError, ValueError) as err:
+        _fail(err)
+    typer.echo(root.comparison_table(doc))
+    k = doc["kpis"]
+    typer.echo(f"{k['cycles']} cycles in {k['wall_s']:.1f} s; fallbacks {k['fallbacks']}; "
+               f"{k['audit_records']} audit records; {k['envelopes']} envelopes")
+    typer.echo(f"wrote {out}")
+
+
+@app.command()
+def once(
+    config: Path = typer.Option(..., help="daemon YAML (see deploy/daemon.example.yaml)"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="write nothing: print what it would"),
+    at: str | None = typer.Option(None, help="cycle time (ISO, with offset); default now"),
+) -> None:
+    """Run one cycle now and print what it wrote (or, with --dry-run, would write)."""
+    from prosumer_daemon import app as root
+
+    try:
+        res = root.once(config, dry_run=dry_run, at=parse_utc(at) if at else None)
+    except ProsumerError as err:
+        _fail(err)
+    typer.echo(root.once_summary(res))
+
+
+@app.command()
+def run(
+    config: Path = typer.Option(..., help="daemon YAML (see deploy/daemon.example.yaml)"),
+    cycles: int | None = typer.Option(None, min=1, help="stop after this many cycles"),
+) -> None:
+    """The service: a cycle at :00/:15/:30/:45 UTC (systemd Type=notify, watchdog)."""
+    from prosumer_daemon import app as root
+
+    try:
+        root.serve(config, cycles=cycles)
+    except ProsumerError as err:
+        _fail(err)
 
 
 def main() -> None:

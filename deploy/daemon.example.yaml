@@ -1,0 +1,16 @@
+# prosumer-daemon service configuration (/etc/prosumer-daemon/daemon.yaml).
+# Relative paths are resolved against this file's folder. No secrets here: the historian URL and
+# password come from /etc/prosumer-daemon/env (PROSUMER_HISTORIAN_URL, ...) or credential files.
+site: site.yaml
+historian: historian.yaml
+points:
+  - points/plc-opcua.yaml
+  - points/inverter-modbus.yaml
+# weather and carbon-intensity forecast on 15 min, columns time_utc,t_amb_c,ghi_w_per_m2,
+# ci_g_per_kwh, refreshed by your forecast fetch job
+forecast_table: /var/lib/prosumer-daemon/forecasts.csv
+dso_folder: /var/lib/prosumer-daemon/dso
+status_file: /run/prosumer-daemon/status.json
+site_id: building-1
+solve_deadline_s: 120
+grace_s: 180

@@ -1,0 +1,481 @@
+"""One supervisory cycle (DESIGN §1) as one explicit object over one snapshot.
+
+``Cycle.run(t0_utc) -> CycleResult`` runs the phases in order, each timed:
+
+1. **read** — ``historian.latest`` for the signals the controller needs (one snapshot);
+2. **estimate** — per-signal plausibility: a stale / missing / NaN / out-of-range value is
+   replaced by the previous plan's prediction for ``t0`` (else the last good value, else a safe
+   default) and the signal is marked *degraded*; the cycle never crashes on a bad signal;
+3. **forecast** — the ``ForecastSource`` (a callable ``t0 -> Forecasts``);
+4. **solve** — ``controller.make_step`` in a worker thread with a deadline
+   (``asyncio.to_thread`` + ``asyncio.wait_for``), so the event loop (OPC UA / Modbus sessions,
+   the watchdog) is never starved; a solve still running from an earlier timeout blocks the next
+   one (the cycle falls back instead of stacking threads);
+5. **envelope** — optional ``EnvelopeStage`` (flexibility envelope, DSO channel); it may return a
+   re-solved plan (an accepted DSO request);
+6. **guard** — ``Guard.apply`` against the last values written (clamp, rate, heartbeat, lease);
+7. **write** — every ``DeviceRoute`` gets the points its map has (heartbeat and lease to every
+   device), per-point status and read-back verification; if a device cannot be reached the
+   ladder goes to ``release`` and nothing is written (the PLCs' watchdogs take over);
+8. **record** — one ``AuditRecord`` (inputs summary, plan summary, envelope reference, setpoints,
+   written and read-back values, SolveReport, fallback level, timings).
+
+The fallback ladder (``FallbackLadder``) logs a change of level once; lost / recovered signals,
+devices, envelope and audit store are logged once per transition too. Every phase logs
+``event="phase"`` and the cycle ends with ``event="cycle"``, all with ``cycle_id``.
+``dry_run=True`` does everything up to the guard and writes nothing (no device, no channel, no
+audit, no state change of the guard or ladder). Nothing here imports ``adapters``: devices,
+historian, audit store and DSO channel arrive as ports.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime, timedelta
+from typing import Any, Protocol
+
+import numpy as np
+import structlog
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
+from prosumer_daemon.domain.signals import Forecasts, PlantState
+from prosumer_daemon.ports import AuditRecord, AuditStore, FieldDevice, Historian, PointStatus
+from prosumer_daemon.runtime.fallback import CycleHealth, FallbackLadder, Level, choose
+from prosumer_daemon.runtime.guard import Guard
+
+PHASES = ("read", "estimate", "forecast", "solve", "envelope", "guard", "write", "record")
+# plausible ranges the estimate phase accepts (canonical units), on top of the historian checks
+PLAUSIBLE = {"t_room_c": (0.0, 45.0), "t_dhw_c": (5.0, 95.0), "soc_bat_pct": (0.0, 100.0),
+             "soc_ev_pct": (0.0, 100.0)}
+DEFAULTS = {"t_room_c": 21.0, "t_dhw_c": 50.0, "soc_bat_pct": 50.0, "soc_ev_pct": 50.0}
+
+
+class ForecastSource(Protocol):
+    """Forecasts on the base grid from ``t0_utc`` (weather, carbon, load, PV, DHW, EV)."""
+
+    def __call__(self, t0_utc: datetime) -> Forecasts: ...
+
+
+class Controller(Protocol):
+    def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan: ...
+
+
+class EnvelopeStage(Protocol):
+    """The envelope phase: given this cycle's plan, compute (and, with ``publish``, export) the
+    flexibility envelope; return the plan to execute (re-solved when a DSO request was accepted)
+    and a JSON-able reference of the envelope (or None)."""
+
+    def __call__(self, state: PlantState, forecasts: Forecasts, plan: Plan, t0_utc: datetime,
+                 publish: bool) -> tuple[Plan, dict | None]: ...
+
+
+@dataclass(frozen=True)
+class DeviceRoute:
+    """A field device and the logical points its map has; ``heartbeat_mod`` wraps the heartbeat
+    counter for this device (2**16 for a UINT register, 2**32 for UDINT)."""
+
+    device: FieldDevice
+    points: frozenset[str]
+    heartbeat_mod: int = 2**32
+
+
+@dataclass(frozen=True)
+class CycleOptions:
+    site_id: str = "site"
+    solve_deadline_s: float = 60.0
+    envelope_deadline_s: float = 60.0
+    dry_run: bool = False
+    cycle_id_suffix: str = ""
+
+
+@dataclass
+class CycleResult:
+    """What one cycle did (also the audit payload, see ``payload``)."""
+
+    cycle_id: str
+    t0_utc: datetime
+    level: str = Level.RELEASE.value
+    source: str = ""                       # where the setpoints came from: mpc/previous_plan/rules
+    reason: str = ""
+    dry_run: bool = False
+    state: PlantState | None = None
+    degraded: dict[str, str] = field(default_factory=dict)
+    forecasts: Forecasts | None = None
+    plan: Plan | None = None
+    report: SolveReport | None = None
+    setpoints: Setpoints | None = None
+    envelope: dict | None = None
+    values: dict[str, Any] = field(default_factory=dict)      # guarded point values
+    adjustments: list[str] = field(default_factory=list)
+    written: dict[str, dict[str, PointStatus]] = field(default_factory=dict)  # device → point
+    verified: dict[str, bool] = field(default_factory=dict)
+    device_errors: dict[str, str] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    audit_ok: bool | None = None
+
+    @property
+    def writes_ok(self) -> bool:
+        return bool(self.written) and not self.device_errors and all(
+            s.ok for st in self.written.values() for s in st.values()) and all(
+            self.verified.values())
+
+    def payload(self) -> dict:
+        """The audit payload (JSON-able plain types)."""
+        st = self.state
+        plan_doc = None
+        if self.plan is not None:
+            p = self.plan
+            plan_doc = {"controller": p.controller, "t0_utc": _iso(p.t0_utc), "steps": p.n,
+                        "horizon_h": float(np.sum(p.dt_h)),
+                        "import_kwh": float(np.sum(p.p_gtb_kw * p.dt_h)),
+                        "export_kwh": float(-np.sum(p.p_btg_kw * p.dt_h)),
+                        "t_dhw_end_c": float(p.t_dhw_c[-1]),
+                        "soc_bat_end_pct": float(p.soc_bat_pct[-1])}
+        fc = self.forecasts
+        return {
+            "cycle_id": self.cycle_id, "t0_utc": _iso(self.t0_utc), "dry_run": self.dry_run,
+            "fallback_level": self.level, "setpoint_source": self.source, "reason": self.reason,
+            "inputs": {
+                "state": None if st is None else {
+                    "t_room_c": dict(st.t_room_c), "t_dhw_c": st.t_dhw_c,
+                    "soc_bat_pct": st.soc_bat_pct, "soc_ev_pct": st.soc_ev_pct,
+                    "ev_connected": st.ev_connected},
+                "degraded": dict(self.degraded),
+                "forecasts": None if fc is None else {
+                    "n": fc.n, "t_amb_c_mean": float(np.mean(fc.t_amb_c)),
+                    "ci_g_per_kwh_first": float(fc.ci_g_per_kwh[0]),
+                    "p_pv_kwh": float(np.sum(fc.p_pv_kw) * fc.dt_base_min / 60.0),
+                    "p_fix_kwh": float(np.sum(fc.p_fix_kw) * fc.dt_base_min / 60.0)},
+            },
+            "plan": plan_doc,
+            "solve_report": None if self.report is None else self.report.to_dict(),
+            "envelope": self.envelope,
+            "setpoints": None if self.setpoints is None else self.setpoints.to_dict(),
+            "guarded": dict(self.values), "guard_adjustments": list(self.adjustments),
+            "written": {d: {p: {"ok": s.ok, "value": s.value, "error": s.error}
+                            for p, s in st.items()} for d, st in self.written.items()},
+            "read_back_verified": dict(self.verified),
+            "device_errors": dict(self.device_errors),
+            "timings_s": dict(self.timings_s),
+        }
+
+
+def _iso(t: datetime) -> str:
+    return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
+
+def cycle_id_for(t0_utc: datetime, site_id: str = "site", suffix: str = "") -> str:
+    return f"{site_id}-{t0_utc.astimezone(UTC):%Y%m%dT%H%MZ}{suffix}"
+
+
+def predicted_at(plan: Plan, t0_utc: datetime, signal: str, room: str | None = None
+                 ) -> float | None:
+    """The plan's predicted value of a state at ``t0_utc`` (linear within a step), or None when
+    ``t0_utc`` lies outside the plan. ``signal``: t_room_c (with ``room``), t_dhw_c,
+    soc_bat_pct, soc_ev_pct or ev_connected (per step)."""
+    for k, start in enumerate(plan.starts_utc):
+        end = start + timedelta(hours=float(plan.dt_h[k]))
+        if start <= t0_utc < end:
+            if signal == "ev_connected":
+                return float(plan.ev_connected[k])
+            arr = plan.t_room_c[room] if signal == "t_room_c" else getattr(plan, signal)
+            w = (t0_utc - start) / (end - start)
+            return float((1 - w) * arr[k] + w * arr[k + 1])
+    return None
+
+
+class _Transitions:
+    """Log a per-key problem when it appears (or changes) and when it is gone — once each."""
+
+    def __init__(self, log):
+        self._log = log
+        self._state: dict[str, str] = {}
+
+    def update(self, key: str, problem: str | None, event: str, **kw) -> None:
+        old = self._state.get(key)
+        if problem:
+            kind = problem.split(":")[0][:60]
+            if old != kind:
+                self._log.warning(f"{event}_lost", source=key, problem=problem, **kw)
+                self._state[key] = kind
+        elif old is not None:
+            self._log.info(f"{event}_recovered", source=key, **kw)
+            del self._state[key]
+
+    @property
+    def active(self) -> dict[str, str]:
+        return dict(self._state)
+
+
+class Cycle:
+    """The cycle over ports (see the module docstring). ``rules`` is the rule-based controller of
+    the ladder; ``clock`` is only used for the lease check of the previous plan (defaults to t0)."""
+
+    def __init__(self, site: SiteParams, *, historian: Historian, forecasts: ForecastSource,
+                 controller: Controller, rules: Controller, guard: Guard,
+                 routes: Sequence[DeviceRoute], audit: AuditStore | None = None,
+                 envelope: EnvelopeStage | None = None, ladder: FallbackLadder | None = None,
+                 options: CycleOptions | None = None, logger=None,
+                 on_result: Callable[[CycleResult], None] | None = None):
+        self.site = site
+        self.historian, self.forecast_source = historian, forecasts
+        self.controller, self.rules, self.guard = controller, rules, guard
+        self.routes = list(routes)
+        self.audit, self.envelope_stage = audit, envelope
+        self.options = options or CycleOptions()
+        self.log = logger if logger is not None else structlog.get_logger("prosumer.cycle")
+        self.ladder = ladder if ladder is not None else FallbackLadder(logger=self.log)
+        self.on_result = on_result
+        self.last_plan: Plan | None = None
+        self.last_written: dict[str, Any] | None = None
+        self.last_good: dict[str, float] = {}
+        self._busy: asyncio.Future | None = None
+        self._signals = _Transitions(self.log)
+        self._sources = _Transitions(self.log)
+
+    # --- the signals the controller needs -------------------------------------------------
+
+    @property
+    def signals(self) -> list[str]:
+        return ([f"t_room_c.{r}" for r in self.site.room_names]
+                + ["t_dhw_c", "soc_bat_pct", "soc_ev_pct", "ev_connected"])
+
+    # --- phases ---------------------------------------------------------------------------
+
+    async def run(self, t0_utc: datetime) -> CycleResult:
+        """Run the phases for the cycle at ``t0_utc`` (aware, on the 15-min grid)."""
+        if t0_utc.utcoffset() is None:
+            raise ValueError("t0_utc must be timezone-aware (UTC)")
+        t0 = t0_utc.astimezone(UTC)
+        opt = self.options
+        res = CycleResult(cycle_id_for(t0, opt.site_id, opt.cycle_id_suffix), t0,
+                          dry_run=opt.dry_run)
+        with structlog.contextvars.bound_contextvars(cycle_id=res.cycle_id):
+            return await self._run(t0, res)
+
+    async def _run(self, t0: datetime, res: CycleResult) -> CycleResult:
+        opt = self.options
+        log = self.log.bind(cycle_id=res.cycle_id)
+        self._signals._log = self._sources._log = log
+        t_cycle = time.perf_counter()
+
+        async def timed(phase: str, fn, *args):
+            t = time.perf_counter()
+            try:
+                out = fn(*args)
+                if asyncio.iscoroutine(out):
+                    out = await out
+                return out
+            finally:
+                res.timings_s[phase] = time.perf_counter() - t
+                log.info("phase", phase=phase, duration_s=round(res.timings_s[phase], 4))
+
+        samples = await timed("read", self._read, t0)
+        res.state = await timed("estimate", self._estimate, t0, samples, res)
+        res.forecasts = await timed("forecast", self._forecast, t0)
+        mpc_ok, detail = await timed("solve", self._solve, res)
+        prev_sp = (None if mpc_ok or self.last_plan is None
+                   else self._previous_step(self.last_plan, t0))
+        rules_plan = None
+        if not mpc_ok and prev_sp is None and res.forecasts is not None:
+            try:
+                rules_plan = self.rules.make_step(res.state, res.forecasts)
+            except Exception as err:  # the ladder goes on to release
+                detail = f"{detail}; rules failed: {err}"
+        if mpc_ok:
+            await timed("envelope", self._envelope, res)
+            res.source, res.setpoints = "mpc", res.plan.setpoints
+        else:
+            res.timings_s["envelope"] = 0.0
+            if prev_sp is not None:
+                res.source, res.setpoints = "previous_plan", prev_sp
+            elif rules_plan is not None:
+                res.source, res.setpoints = "rules", rules_plan.setpoints
+                res.report = res.report or rules_plan.report
+        health = CycleHealth(mpc_ok=mpc_ok, previous_plan_valid=prev_sp is not None,
+                             rules_ok=rules_plan is not None, detail=detail)
+        if res.setpoints is not None:
+            await timed("guard", self._guard, res)
+        else:
+            res.timings_s["guard"] = 0.0
+        await timed("write", self._write, res, health)
+        if mpc_ok and res.plan is not None:
+            self.last_plan = res.plan
+        await timed("record", self._record, res)
+        res.timings_s["total"] = time.perf_counter() - t_cycle
+        log.info("cycle", t0_utc=_iso(t0), fallback_level=res.level, source=res.source,
+                 status=None if res.report is None else res.report.status,
+                 degraded=sorted(res.degraded), dry_run=opt.dry_run,
+                 writes_ok=res.writes_ok if not opt.dry_run else None,
+                 timings_ms={k: round(v * 1000, 1) for k, v in res.timings_s.items()})
+        if self.on_result is not None:
+            self.on_result(res)
+        return res
+
+    def _read(self, t0: datetime):
+        try:
+            samples = self.historian.latest(self.signals, t0)
+            self._sources.update("historian", None, "source")
+            return samples
+        except Exception as err:  # a historian port should not raise; degrade if it does
+            self._sources.update("historian", f"error: {err}", "source")
+            return {}
+
+    def _estimate(self, t0: datetime, samples: Mapping, res: CycleResult) -> PlantState:
+        values: dict[str, float] = {}
+        for sig in self.signals:
+            s = samples.get(sig)
+            base, _, room = sig.partition(".")
+            v = None if s is None or not s.ok else float(s.value)
+            problem = "missing" if s is None else s.problem
+            if v is not None and not math.isfinite(v):
+                v, problem = None, "not finite"
+            lo_hi = PLAUSIBLE.get(base)
+            if v is not None and lo_hi is not None and not lo_hi[0] <= v <= lo_hi[1]:
+                problem, v = f"implausible: {v:g} outside [{lo_hi[0]:g}, {lo_hi[1]:g}]", None
+            if v is not None:
+                self.last_good[sig] = v
+                values[sig] = v
+                self._signals.update(sig, None, "signal")
+                continue
+            problem = problem or "unusable"
+            pred = (predicted_at(self.last_plan, t0, base, room or None)
+                    if self.last_plan is not None else None)
+            if pred is not None:
+                v, how = pred, "previous plan's prediction"
+            elif sig in self.last_good:
+                v, how = self.last_good[sig], "last good value"
+            else:
+                v, how = (0.0 if base == "ev_connected" else DEFAULTS[base]), "safe default"
+            values[sig] = v
+            res.degraded[sig] = f"{problem} -> {how} {v:.3g}"
+            self._signals.update(sig, problem, "signal")
+        return PlantState(
+            t_room_c={r: values[f"t_room_c.{r}"] for r in self.site.room_names},
+            t_dhw_c=values["t_dhw_c"], soc_bat_pct=values["soc_bat_pct"],
+            soc_ev_pct=values["soc_ev_pct"], ev_connected=values["ev_connected"] >= 0.5)
+
+    def _forecast(self, t0: datetime) -> Forecasts | None:
+        try:
+            fc = self.forecast_source(t0)
+        except Exception as err:
+            self._sources.update("forecasts", f"error: {err}", "source")
+            return None
+        self._sources.update("forecasts", None, "source")
+        return fc
+
+    async def _in_thread(self, deadline_s: float, fn, *args):
+        """``fn(*args)`` in a worker thread, awaited at most ``deadline_s``; the thread of a
+        timed-out call is remembered so no second one starts while it runs."""
+        if self._busy is not None and not self._busy.done():
+            raise TimeoutError("an earlier solve is still running")
+        fut = asyncio.ensure_future(asyncio.to_thread(fn, *args))
+        fut.add_done_callback(lambda f: f.cancelled() or f.exception())
+        self._busy = fut
+        return await asyncio.wait_for(asyncio.shield(fut), deadline_s)
+
+    async def _solve(self, res: CycleResult) -> tuple[bool, str]:
+        if res.forecasts is None:
+            return False, "no forecasts"
+        try:
+            plan = await self._in_thread(self.options.solve_deadline_s,
+                                         self.controller.make_step, res.state, res.forecasts)
+        except TimeoutError as err:
+            msg = str(err) or f"solve deadline of {self.options.solve_deadline_s:g} s passed"
+            return False, msg
+        except Exception as err:  # SolveError and anything unexpected: fall back
+            rep = getattr(err, "report", None)
+            if rep is not None:
+                res.report = rep
+            return False, f"{type(err).__name__}: {err}"
+        res.plan, res.report = plan, plan.report
+        return True, ""
+
+    async def _envelope(self, res: CycleResult) -> None:
+        if self.envelope_stage is None:
+            return
+        try:
+            plan, ref = await self._in_thread(
+                self.options.envelope_deadline_s, self.envelope_stage, res.state, res.forecasts,
+                res.plan, res.t0_utc, not self.options.dry_run)
+        except Exception as err:
+            self._sources.update("envelope", f"{type(err).__name__}: {err}", "source")
+            return
+        self._sources.update("envelope", None, "source")
+        res.plan, res.report, res.envelope = plan, plan.report, ref
+
+    def _previous_step(self, plan: Plan, t0: datetime) -> Setpoints | None:
+        from prosumer_daemon.simulation.experiment import setpoints_from_plan_step
+
+        return setpoints_from_plan_step(plan, t0)
+
+    def _guard(self, res: CycleResult) -> None:
+        out = self.guard.apply(res.setpoints, self.last_written)
+        res.values, res.adjustments = out.values, out.adjustments
+
+    async def _write(self, res: CycleResult, health: CycleHealth) -> None:
+        if self.options.dry_run:
+            level, reason = choose(health)
+            res.level, res.reason = level.value, reason
+            return
+        reachable = True
+        for r in self.routes:
+            try:
+                await r.device.connect()
+                self._sources.update(f"device:{r.device.name}", None, "source")
+            except Exception as err:
+                reachable = False
+                res.device_errors[r.device.name] = f"{type(err).__name__}: {err}"
+                self._sources.update(f"device:{r.device.name}", f"unreachable: {err}", "source")
+        health = CycleHealth(health.mpc_ok, health.previous_plan_valid, health.rules_ok,
+                             devices_reachable=reachable, detail=health.detail)
+        decision = self.ladder.step(health)
+        res.level, res.reason = decision.level.value, decision.reason
+        if not decision.writes or not res.values:
+            return
+        written_any = False
+        for r in self.routes:
+            vals = {p: v for p, v in res.values.items() if p in r.points}
+            if "heartbeat" in vals:
+                vals["heartbeat"] = int(vals["heartbeat"]) % r.heartbeat_mod
+            if not vals:
+                continue
+            name = r.device.name
+            try:
+                wr = await r.device.write(vals)
+            except Exception as err:
+                res.device_errors[name] = f"{type(err).__name__}: {err}"
+                self._sources.update(f"device:{name}", f"write failed: {err}", "source")
+                continue
+            written_any = True
+            res.written[name] = {s.point: s for s in wr.statuses}
+            res.verified[name] = bool(wr.verified)
+            bad = [s.error or s.point for s in wr.statuses if not s.ok]
+            if not wr.verified and not bad:
+                bad = ["read-back mismatch"]
+            self._sources.update(f"write:{name}", "; ".join(bad) if bad else None, "write")
+        if written_any:
+            self.last_written = dict(res.values)
+
+    def _record(self, res: CycleResult) -> None:
+        if self.options.dry_run or self.audit is None:
+            return
+        try:
+            self.audit.append(AuditRecord(res.cycle_id, res.t0_utc, res.payload()))
+            res.audit_ok = True
+            self._sources.update("audit", None, "source")
+        except Exception as err:
+            res.audit_ok = False
+            self._sources.update("audit", f"{type(err).__name__}: {err}", "source")
+
+    async def close(self) -> None:
+        for r in self.routes:
+            try:
+                await r.device.close()
+            except Exception as err:  # closing is best effort
+                self.log.warning("device_close_failed", device=r.device.name, error=str(err))

@@ -1,0 +1,66 @@
+"""A ``ForecastSource`` for the cycle: the virtual experiment's ``ForecastBuilder`` fed from the
+historian instead of an in-memory history.
+
+Each call reads the last ``lookback`` (8 days: the DHW forecaster looks one week back) of the
+persistence signals (``p_fix_kw``, ``dhw_draw_l``, ``p_pv_kw``, ``t_amb_c``, ``ghi_w_per_m2``)
+with ``Historian.history``, snaps them onto the 15-min grid and calls ``ForecastBuilder.build``.
+Weather and carbon intensity come from the builder's ``inputs`` table (the demo: the shipped
+reference data with the emulated NWP errors; production: a forecast table, see
+``forecast_table_scenario``). Touches only the historian port.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from datetime import datetime, timedelta
+
+import pandas as pd
+
+from prosumer_daemon.domain.signals import Forecasts
+from prosumer_daemon.ports import Historian
+from prosumer_daemon.simulation.experiment import STEP, ForecastBuilder, History
+from prosumer_daemon.simulation.scenario_config import ForecastSettings, Scenario
+
+
+class HistorianForecasts:
+    """``__call__(t0) -> Forecasts`` from the historian's recent history and a ForecastBuilder."""
+
+    def __init__(self, builder: ForecastBuilder, historian: Historian,
+                 lookback: timedelta = timedelta(days=8)):
+        self.builder, self.historian, self.lookback = builder, historian, lookback
+
+    def history(self, t0_utc: datetime) -> History:
+        index = pd.date_range(t0_utc - self.lookback, t0_utc, freq=STEP)
+        hist = History(index)
+        for col in History.COLUMNS:
+            for t, v in self.historian.history(col, t0_utc - self.lookback, t0_utc):
+                ts = pd.Timestamp(t).floor(STEP)
+                if ts in hist.pos and ts < pd.Timestamp(t0_utc):
+                    hist.put(ts.to_pydatetime(), **{col: v})
+        return hist
+
+    def __call__(self, t0_utc: datetime) -> Forecasts:
+        return self.builder.build(t0_utc, self.history(t0_utc))
+
+
+def forecast_table_scenario(scn: Scenario) -> Scenario:
+    """``scn`` with zero weather and carbon errors: for a real forecast table as ``inputs`` (the
+    table already *is* the forecast, so the NWP emulator must not add errors)."""
+    f = scn.forecasts
+    settings = ForecastSettings(weather_sigma_t_c_per_sqrt_h=0.0,
+                                weather_sigma_ghi_rel_per_sqrt_h=0.0,
+                                weather_issue_every_h=0.25, carbon="perfect",
+                                load_tau_h=f.load_tau_h)
+    return replace(scn, forecasts=settings)
+
+
+def table_scenario(timezone: str = "Europe/Zurich", seed: int = 0) -> Scenario:
+    """A minimal Scenario for ``ForecastBuilder`` in production: only its forecast settings
+    (no errors added to the forecast table) and seed are used."""
+    from datetime import UTC
+    from pathlib import Path
+
+    t = datetime(2000, 1, 1, tzinfo=UTC)
+    base = Scenario("forecast-table", "", timezone, t, t, t, Path(), Path(), seed,
+                    ForecastSettings(), False)
+    return forecast_table_scenario(base)

@@ -1,0 +1,116 @@
+"""Pure glue between the digital twin and the daemon's real IO paths (demo and tests).
+
+* ``measurement_rows`` / ``step_rows`` / ``history_rows``: what the building's historian would
+  hold, as ``(t_utc, {signal: canonical value})`` rows for ``write_measurements``. Instantaneous
+  measurements are stamped at the measuring time; a 15-min step's means and totals (load, PV,
+  DHW draw) at the step's **start** (as the virtual experiment's ``History``).
+  ``t_dhw_c`` is the tank's *mean* temperature (the controller's state).
+* ``command_from_points``: the values the simulated PLC and inverter hold → the ``TwinCommand``
+  the plant executes — or ``None`` when the PLC's own safety logic (DESIGN §6) would ignore the
+  supervisor: the heartbeat did not move or the lease (``valid_until_epoch_s``) has run out.
+* ``setpoints_from_command``: the executed command as ``Setpoints`` (for the per-step table).
+* ``DepartureTracker``: EV departures with the reachability rule of the virtual experiment.
+No IO, no adapters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+import numpy as np
+
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.domain.plan import Setpoints
+from prosumer_daemon.simulation.kpis import EvDeparture
+from prosumer_daemon.simulation.twin import StepRecord, TwinCommand, TwinMeasurement
+
+Row = tuple[datetime, dict[str, float | bool | None]]
+
+
+def measurement_rows(t_utc: datetime, meas: TwinMeasurement, t_amb_c: float,
+                     ghi_w_per_m2: float) -> list[Row]:
+    """The sensors at ``t_utc`` (rooms, tank, SOCs, plug) plus the weather station."""
+    values: dict = {f"t_room_c.{r}": float(v) for r, v in meas.t_room_c.items()}
+    values.update(t_dhw_c=float(meas.t_dhw_avg_c), soc_bat_pct=float(meas.soc_bat_pct),
+                  soc_ev_pct=float(meas.soc_ev_pct), ev_connected=bool(meas.ev_connected),
+                  t_amb_c=float(t_amb_c), ghi_w_per_m2=float(ghi_w_per_m2))
+    return [(t_utc, values)]
+
+
+def step_rows(t_start_utc: datetime, rec: StepRecord) -> list[Row]:
+    """One step's metered means (stamped at the step start)."""
+    return [(t_start_utc, {"p_fix_kw": float(rec.p_fix_kw), "p_pv_kw": float(rec.p_pv_kw),
+                           "dhw_draw_l": float(rec.dhw_draw_l)})]
+
+
+def history_rows(index: Iterable[datetime], columns: Mapping[str, Iterable[float]]) -> list[Row]:
+    """Rows from column arrays on ``index`` (NaN entries left out)."""
+    cols = {k: np.asarray(list(v), float) for k, v in columns.items()}
+    rows = []
+    for i, t in enumerate(index):
+        vals = {k: float(a[i]) for k, a in cols.items() if np.isfinite(a[i])}
+        if vals:
+            rows.append((t, vals))
+    return rows
+
+
+def command_from_points(values: Mapping[str, float | bool | int], rooms: Iterable[str],
+                        now_utc: datetime, previous_heartbeat: int | None,
+                        p_pv_max_kw: float | None = None) -> TwinCommand | None:
+    """The PLC/inverter point values → TwinCommand; None when the PLC would use local control
+    (heartbeat unchanged since ``previous_heartbeat`` or lease expired at ``now_utc``)."""
+    hb = values.get("heartbeat")
+    until = values.get("valid_until_epoch_s")
+    if hb is None or until is None or (previous_heartbeat is not None
+                                       and int(hb) == int(previous_heartbeat)):
+        return None
+    if float(until) <= now_utc.timestamp():
+        return None
+    pv = values.get("p_pv_limit_kw")
+    if pv is not None and p_pv_max_kw is not None and float(pv) >= p_pv_max_kw - 1e-6:
+        pv = None  # the maximum means "no limit"
+    return TwinCommand(
+        phi_sh_kw={r: float(values.get(f"phi_sh_{r}_kw", 0.0)) for r in rooms},
+        dhw_on=bool(values.get("dhw_on", False)), p_bat_kw=float(values.get("p_bat_kw", 0.0)),
+        p_ev_kw=float(values.get("p_ev_kw", 0.0)),
+        p_pv_limit_kw=None if pv is None else float(pv))
+
+
+def setpoints_from_command(cmd: TwinCommand, t0_utc: datetime, p_sh_kw: float = 0.0,
+                           p_dhw_kw: float = 0.0) -> Setpoints:
+    return Setpoints(phi_sh_kw=dict(cmd.phi_sh_kw), p_sh_kw=p_sh_kw, dhw_on=cmd.dhw_on,
+                     p_dhw_kw=p_dhw_kw, p_bat_kw=cmd.p_bat_kw, p_ev_kw=cmd.p_ev_kw,
+                     p_pv_limit_kw=cmd.p_pv_limit_kw, valid_from_utc=t0_utc,
+                     valid_until_utc=t0_utc + timedelta(minutes=15))
+
+
+@dataclass
+class DepartureTracker:
+    """EV departures of a closed-loop run, with the virtual experiment's reachability rule
+    (enough plugged-in time at full power from the arrival SOC)."""
+
+    site: SiteParams
+    target_soc_pct: float
+    arrival: tuple[datetime, float] | None = None
+
+    def __post_init__(self) -> None:
+        self.departures: list[EvDeparture] = []
+
+    def observe(self, t0: datetime, truth: TwinMeasurement, rec: StepRecord) -> None:
+        ev = self.site.ev
+        if truth.ev_connected and self.arrival is None:
+            self.arrival = (t0, float(truth.soc_ev_pct))
+        for t_dep, soc in rec.ev_departures:
+            reachable = True
+            if self.arrival is not None:
+                hours = (t_dep - self.arrival[0]).total_seconds() / 3600.0
+                need = max(self.target_soc_pct - self.arrival[1], 0.0) / 100.0 \
+                    * ev.capacity_kwh / ev.eta_ch
+                reachable = need <= ev.p_ch_max_kw * hours
+            self.departures.append(EvDeparture(
+                departure_utc=t_dep.isoformat().replace("+00:00", "Z"), soc_pct=float(soc),
+                target_soc_pct=float(self.target_soc_pct), reachable=bool(reachable),
+                shortfall_kwh=max(self.target_soc_pct - soc, 0.0) / 100.0 * ev.capacity_kwh))
+            self.arrival = None

@@ -1,0 +1,250 @@
+"""The cycle over in-memory fakes of its ports: phases, degraded signals, device failure →
+fallback → recovery (each logged once), solve deadline, dry run."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+from structlog.testing import capture_logs
+
+from prosumer_daemon.config import load_site_config
+from prosumer_daemon.control.baseline import RuleBasedController
+from prosumer_daemon.errors import DeviceUnavailable, SolverFailed
+from prosumer_daemon.ports import AuditRecord, PointStatus, Sample, WriteResult
+from prosumer_daemon.runtime.cycle import PHASES, Cycle, CycleOptions, DeviceRoute, predicted_at
+from prosumer_daemon.runtime.guard import Guard, limits_from_site
+from prosumer_daemon.simulation.scenario import reference_forecasts
+
+ROOT = Path(__file__).resolve().parents[2]
+T0 = datetime(2021, 11, 15, 12, 0, tzinfo=UTC)
+STEP = timedelta(minutes=15)
+
+
+@pytest.fixture(scope="module")
+def site():
+    return load_site_config(ROOT / "config/site.example.yaml")
+
+
+class FakeHistorian:
+    def __init__(self, site):
+        self.values = {f"t_room_c.{r}": 22.0 for r in site.room_names}
+        self.values.update(t_dhw_c=52.0, soc_bat_pct=40.0, soc_ev_pct=60.0, ev_connected=1.0)
+        self.problems: dict[str, str] = {}
+
+    def latest(self, signals, now_utc):
+        return {s: Sample(s, now_utc, None, self.problems[s]) if s in self.problems
+                else Sample(s, now_utc, self.values[s]) for s in signals}
+
+    def history(self, signal, start_utc, end_utc):
+        return []
+
+
+class FakeDevice:
+    def __init__(self, name, mismatch=()):
+        self.name, self.up, self.mismatch = name, True, set(mismatch)
+        self.held: dict = {}
+        self.writes = 0
+
+    @property
+    def connected(self):
+        return self.up
+
+    async def connect(self):
+        if not self.up:
+            raise DeviceUnavailable(f"{self.name}: connection refused")
+
+    async def close(self):
+        pass
+
+    async def read(self, points):
+        return {p: PointStatus(p, True, self.held.get(p)) for p in points}
+
+    async def write(self, values):
+        if not self.up:
+            raise DeviceUnavailable(f"{self.name}: connection refused")
+        self.writes += 1
+        self.held.update(values)
+        statuses = tuple(PointStatus(p, True, (-1 if p in self.mismatch else v))
+                         for p, v in values.items())
+        return WriteResult(statuses, verified=not (self.mismatch & set(values)))
+
+
+class FakeAudit:
+    def __init__(self):
+        self.records: list[AuditRecord] = []
+
+    def append(self, record):
+        self.records.append(record)
+
+    def last(self, n=1):
+        return self.records[-n:]
+
+
+class Controller:
+    """The rule-based controller standing in for the MPC; can fail or be slow."""
+
+    def __init__(self, site):
+        self.inner = RuleBasedController(site)
+        self.fail = False
+        self.sleep_s = 0.0
+
+    def make_step(self, state, fc):
+        if self.sleep_s:
+            time.sleep(self.sleep_s)
+        if self.fail:
+            raise SolverFailed("infeasible (test)")
+        self.state = state
+        return self.inner.make_step(state, fc)
+
+
+def make(site, **kw):
+    hist = FakeHistorian(site)
+    plc, inv = FakeDevice("plc"), FakeDevice("inv")
+    rooms = {f"phi_sh_{r}_kw" for r in site.room_names}
+    routes = [DeviceRoute(plc, frozenset(rooms | {"p_sh_kw", "dhw_on", "p_dhw_kw", "heartbeat",
+                                                  "valid_until_epoch_s"})),
+              DeviceRoute(inv, frozenset({"p_bat_kw", "p_ev_kw", "p_pv_limit_kw", "heartbeat",
+                                          "valid_until_epoch_s"}), heartbeat_mod=2**16)]
+    audit = FakeAudit()
+    ctl = Controller(site)
+    cycle = Cycle(site, historian=hist, forecasts=lambda t0: reference_forecasts(site, t0),
+                  controller=ctl, rules=RuleBasedController(site),
+                  guard=Guard(limits_from_site(site, 10.0)), routes=routes, audit=audit,
+                  options=CycleOptions(site_id="t", solve_deadline_s=kw.get("deadline", 30.0),
+                                       dry_run=kw.get("dry_run", False)))
+    return cycle, hist, plc, inv, audit, ctl
+
+
+def run(cycle, t0):
+    return asyncio.run(cycle.run(t0))
+
+
+def test_phases_write_route_and_record(site):
+    cycle, _, plc, inv, audit, _ = make(site)
+    with capture_logs() as logs:
+        res = run(cycle, T0)
+    assert res.level == "mpc" and res.source == "mpc"
+    assert set(PHASES) <= set(res.timings_s)
+    phases = [e["phase"] for e in logs if e["event"] == "phase"]
+    assert phases == list(PHASES)
+    assert all(e.get("cycle_id") == "t-20211115T1200Z" for e in logs if e["event"] == "phase")
+    assert [e for e in logs if e["event"] == "cycle"][0]["cycle_id"] == res.cycle_id
+    assert set(plc.held) == {f"phi_sh_{r}_kw" for r in site.room_names} | {
+        "p_sh_kw", "dhw_on", "p_dhw_kw", "heartbeat", "valid_until_epoch_s"}
+    assert set(inv.held) == {"p_bat_kw", "p_ev_kw", "p_pv_limit_kw", "heartbeat",
+                             "valid_until_epoch_s"}
+    assert plc.held["heartbeat"] == inv.held["heartbeat"] == 1
+    assert plc.held["valid_until_epoch_s"] > T0.timestamp()
+    assert res.writes_ok
+    rec = audit.records[0]
+    assert rec.cycle_id == res.cycle_id
+    p = rec.payload
+    for key in ("inputs", "plan", "envelope", "setpoints", "written", "read_back_verified",
+                "solve_report", "fallback_level", "timings_s"):
+        assert key in p
+    assert p["written"]["inv"]["p_bat_kw"]["ok"]
+    res2 = run(cycle, T0 + STEP)  # the heartbeat moves every cycle
+    assert plc.held["heartbeat"] == 2 and res2.cycle_id != res.cycle_id
+
+
+def test_stale_signal_degrades_to_previous_plan_prediction(site):
+    cycle, hist, *_ = make(site)
+    run(cycle, T0)
+    predicted = predicted_at(cycle.last_plan, T0 + STEP, "t_room_c", "273")
+    hist.problems["t_room_c.273"] = "stale: last sample 45 min old"
+    hist.values["soc_bat_pct"] = float("nan")
+    with capture_logs() as logs:
+        res = run(cycle, T0 + STEP)
+        run(cycle, T0 + 2 * STEP)
+    assert res.level == "mpc"
+    assert res.state.t_room_c["273"] == pytest.approx(predicted)
+    assert "previous plan" in res.degraded["t_room_c.273"]
+    assert "soc_bat_pct" in res.degraded
+    lost = [e for e in logs if e["event"] == "signal_lost"]
+    assert sorted(e["source"] for e in lost) == ["soc_bat_pct", "t_room_c.273"]  # once each
+    hist.problems.clear()
+    hist.values["soc_bat_pct"] = 40.0
+    with capture_logs() as logs:
+        res = run(cycle, T0 + 3 * STEP)
+    assert not res.degraded
+    assert len([e for e in logs if e["event"] == "signal_recovered"]) == 2
+
+
+def test_no_previous_plan_uses_safe_default(site):
+    cycle, hist, *_ = make(site)
+    hist.problems["t_dhw_c"] = "missing"
+    res = run(cycle, T0)
+    assert res.state.t_dhw_c == 50.0 and "safe default" in res.degraded["t_dhw_c"]
+
+
+def test_device_failure_release_and_recovery_logged_once(site):
+    cycle, _, plc, inv, audit, _ = make(site)
+    run(cycle, T0)
+    inv.up = False
+    n_plc = plc.writes
+    with capture_logs() as logs:
+        levels = [run(cycle, T0 + k * STEP).level for k in (1, 2, 3)]
+    assert levels == ["release"] * 3
+    assert plc.writes == n_plc  # release: nothing written anywhere, the heartbeat stops
+    fb = [e for e in logs if e["event"] == "fallback"]
+    assert [(e["from_level"], e["to_level"]) for e in fb] == [("mpc", "release")]
+    assert len([e for e in logs if e["event"] == "source_lost"]) == 1
+    assert audit.records[-1].payload["device_errors"]["inv"].startswith("DeviceUnavailable")
+    inv.up = True
+    with capture_logs() as logs:
+        res = run(cycle, T0 + 4 * STEP)
+        run(cycle, T0 + 5 * STEP)
+    assert res.level == "mpc" and res.writes_ok
+    fb = [e for e in logs if e["event"] == "fallback"]
+    assert [(e["from_level"], e["to_level"]) for e in fb] == [("release", "mpc")]
+    assert len([e for e in logs if e["event"] == "source_recovered"]) == 1
+    assert res.values["heartbeat"] == 2  # resumes from the last written value
+
+
+def test_solver_failure_previous_plan_then_rules(site):
+    cycle, _, _, _, _, ctl = make(site)
+    run(cycle, T0)
+    ctl.fail = True
+    assert run(cycle, T0 + STEP).level == "previous_plan"
+    far = T0 + timedelta(days=2)  # outside the previous plan
+    res = run(cycle, far)
+    assert res.level == "rules" and res.source == "rules"
+
+
+def test_solve_deadline_falls_back_without_blocking(site):
+    cycle, _, _, _, _, ctl = make(site, deadline=0.2)
+    run(cycle, T0)
+    ctl.sleep_s = 1.0
+
+    async def two():
+        t = time.perf_counter()
+        a = await cycle.run(T0 + STEP)
+        b = await cycle.run(T0 + 2 * STEP)  # the first solve still runs: no second thread
+        return a, b, time.perf_counter() - t
+
+    a, b, wall = asyncio.run(two())
+    assert a.level == "previous_plan" and "deadline" in a.reason
+    assert b.level == "previous_plan" and "still running" in b.reason
+    assert wall < 0.9
+
+
+def test_read_back_mismatch_reported(site):
+    cycle, *_ = make(site)
+    cycle.routes[1] = DeviceRoute(FakeDevice("inv", mismatch={"p_bat_kw"}),
+                                  cycle.routes[1].points, 2**16)
+    with capture_logs() as logs:
+        res = run(cycle, T0)
+    assert res.verified == {"plc": True, "inv": False} and not res.writes_ok
+    assert [e["source"] for e in logs if e["event"] == "write_lost"] == ["write:inv"]
+
+
+def test_dry_run_writes_nothing(site):
+    cycle, _, plc, inv, audit, _ = make(site, dry_run=True)
+    res = run(cycle, T0)
+    assert res.dry_run and res.values and res.level == "mpc"
+    assert plc.writes == inv.writes == 0 and not audit.records
+    assert cycle.last_written is None
