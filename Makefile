@@ -11,9 +11,9 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
-## run the main job on embedded defaults: one MPC step on the shipped reference scenario
+## run the main job on embedded defaults: the daemon against the digital twin for one day
 run: $(BIN)/.installed
-	$(BIN)/prosumer-daemon plan --config config/site.example.yaml --at 2021-11-15T12:00:00Z --json plan.json
+	$(BIN)/prosumer-daemon demo --days 1 --out demo-output
 
 ## run the test suite (the command CI runs)
 test: $(BIN)/.installed

@@ -377,14 +377,17 @@ def demo_line(res, rec=None) -> str:
 
 async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
-                   echo=print) -> dict:
+                   echo=print, faults: dict[int, str] | None = None) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
     ModbusDevice, SqlAuditStore, FileChannel, the Cycle; only the trigger is simulated. The
     controller's models are identified from ``history_days`` of twin history under the
-    rule-based controller (as the virtual experiment does). Returns kpis.
+    rule-based controller (as the virtual experiment does). ``faults`` (cycle index → action
+    ``kill_plc``, ``restart_plc``, ``freeze_inverter``, ``thaw_inverter``) injects server faults
+    before that cycle, for tests. Returns kpis.
     """
+    import asyncio
     import json
     import time as _time
     from dataclasses import replace
@@ -486,14 +489,26 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                       audit=audit, envelope=flex,
                       options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0))
         last_hb: dict[str, int | None] = {"plc": None, "inv": None}
+        step = {"i": 0}
+        actions = {"kill_plc": plc.kill, "restart_plc": plc.restart,
+                   "freeze_inverter": inv.freeze, "thaw_inverter": inv.thaw}
 
         async def one(t0):
+            act = (faults or {}).get(step["i"])
+            step["i"] += 1
+            if act is not None:
+                done = actions[act]()
+                if asyncio.iscoroutine(done):
+                    await done
             meas = twin.measure()
             row_in = inputs.loc[pd.Timestamp(t0)]
             write_measurements(engine, mapping, plant_link.measurement_rows(
                 t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"]))
             res = await cycle.run(t0)
-            pv = {n: await plc.get(n) for n, p in plc.map.points.items() if p.writable}
+            try:
+                pv = {n: await plc.get(n) for n, p in plc.map.points.items() if p.writable}
+            except Exception:  # noqa: BLE001 — a killed PLC: the plant runs on local control
+                pv = {"heartbeat": last_hb["plc"] or 0}
             iv = {n: inv.get(n) for n, p in inv.map.points.items() if p.writable}
             c_plc = plant_link.command_from_points(pv, rooms, t0, last_hb["plc"])
             c_inv = plant_link.command_from_points(iv, rooms, t0, last_hb["inv"], pv_max)
