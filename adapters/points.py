@@ -30,6 +30,7 @@ import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.yamlconfig import compose_and_load, config_error, located, short_repr
 
 _ALIASES = {"float32": "REAL", "float64": "LREAL", "int16": "INT", "uint16": "UINT",
             "int32": "DINT", "uint32": "UDINT", "bool": "BOOL"}
@@ -225,41 +226,15 @@ def refusal(name: str, point: Point | None, value: Any) -> str:
 # --- loading with YAML paths and line numbers -------------------------------------------------
 
 
-def _path(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
-def _line(root: yaml.Node | None, loc: tuple) -> int | None:
-    if root is None:
-        return None
-    node, line = root, root.start_mark.line + 1
-    for part in loc:
-        if not isinstance(node, yaml.MappingNode):
-            break
-        hits = [(k, v) for k, v in node.value if k.value == str(part)]
-        if not hits:
-            break
-        key, node = hits[-1]
-        line = key.start_mark.line + 1
-    return line
-
-
 def _raise(source: str, err: ValidationError, root: yaml.Node | None) -> None:
     problems = []
     for e in err.errors():
         loc = tuple(x for x in e["loc"] if not (isinstance(x, str) and x.startswith("function-")))
-        line = _line(root, loc)
-        where = _path(loc) + (f" (line {line})" if line else "")
         msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
         msg = msg.removeprefix("Value error, ")
-        got = "" if e["type"] == "missing" else f" (got {e.get('input')!r:.80})"
-        problems.append((where, msg + got))
-    text = f"{source}: {len(problems)} problem(s) in the point map:\n" + "\n".join(
-        f"  {w}: {m}" for w, m in problems)
-    raise ConfigError(text, problems) from err
+        got = "" if e["type"] == "missing" else f" (got {short_repr(e.get('input'), ellipsis='')})"
+        problems.append((located(loc, root, merges=False), msg + got))
+    raise config_error(source, "point map", problems, exact_count=False) from err
 
 
 def parse_point_map(data: Any, source: str = "<dict>", root: yaml.Node | None = None) -> PointMap:
@@ -278,8 +253,7 @@ def load_point_map(path: str | Path) -> PointMap:
     source = str(path)
     try:
         text = Path(path).read_text(encoding="utf-8")
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        root, data = compose_and_load(text, yaml.SafeLoader)
     except OSError as err:
         raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
     except yaml.YAMLError as err:

@@ -649,28 +649,60 @@ def once_summary(res) -> str:
     return "\n".join(lines)
 
 
-def serve(config: str | Path, *, cycles: int | None = None) -> int:
+def serve(config: str | Path, *, cycles: int | None = None, period_s: float | None = None,
+          environ=None) -> int:
     """The service: APScheduler cron at :00/:15/:30/:45 UTC, sd_notify READY/WATCHDOG/STATUS,
-    the status file, site-config hot reload keeping the last good version."""
-    import asyncio
+    the status file, site-config hot reload keeping the last good version.
 
+    Tests: ``period_s`` fires the scheduler every ``period_s`` seconds instead of every 15 min;
+    the cycles then plan for consecutive quarter hours from the current one (the k-th cycle at
+    ``current_slot(first fire) + k · 15 min``), because a cycle works on the 15-min grid and its
+    cycle id has minute resolution. ``environ`` replaces ``os.environ`` for sd_notify.
+    """
+    import asyncio
+    from datetime import timedelta
+
+    from prosumer_daemon.runtime.forecast_source import table_scenario
     from prosumer_daemon.runtime.health import Notifier, write_status
     from prosumer_daemon.runtime.logging import configure
     from prosumer_daemon.runtime.reload import ConfigReloader
-    from prosumer_daemon.runtime.scheduler import CycleScheduler
+    from prosumer_daemon.runtime.scheduler import SLOT, CycleScheduler, current_slot
+    from prosumer_daemon.simulation.experiment import ForecastBuilder
 
     configure(json=True)
     cycle, cfg = build_daemon(config)
     reloader = ConfigReloader(cfg.site)
-    notifier = Notifier()
-    sched = CycleScheduler(grace_s=cfg.grace_s)
+    notifier = Notifier(environ)
+    if period_s is None:
+        sched = CycleScheduler(grace_s=cfg.grace_s)
+    else:
+        sched = CycleScheduler(timedelta(seconds=period_s), grace_s=cfg.grace_s)
+    planned: list[datetime] = []
+
+    def apply_site(site: SiteParams, structural: bool) -> None:
+        """Every holder of the site model takes the new one: the cycle, the MPC (problem
+        rebuilt), the rule-based fallback, the guard's device limits, the forecast builder and
+        the envelope stage (its FlexService keeps the flex settings it started with)."""
+        cycle.site = site
+        cycle.controller.rebuild(site)
+        cycle.rules.site = site
+        if structural:
+            cycle.rules.reset()
+        cycle.guard = guard_for(site, [route.device.map for route in cycle.routes])
+        fb = cycle.forecast_source.builder  # horizon length, PV and EV target come from the site
+        cycle.forecast_source.builder = ForecastBuilder(
+            site, table_scenario(site.timezone), fb.inputs, fb.sessions, None, perfect=False)
+        if isinstance(cycle.envelope_stage, FlexStage):
+            cycle.envelope_stage.agent.site = site
+            cycle.envelope_stage.agent._problems = {}  # envelope bound problems of the old site
 
     async def one(t0):
+        if period_s is not None:  # accelerated: consecutive quarter hours from the first fire
+            t0 = planned[-1] + SLOT if planned else current_slot(t0)
+            planned.append(t0)
         r = reloader.poll()
         if r.reloaded:
-            site = reloader.current()
-            cycle.site = site
-            cycle.controller.rebuild(site)
+            apply_site(reloader.current(), r.structural)
         res = await cycle.run(t0)
         notifier.status(f"cycle {res.cycle_id}: {res.level}")
         if cfg.status_file is not None:

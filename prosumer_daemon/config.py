@@ -16,15 +16,13 @@ Public API: ``load_site_config``, ``parse_site_config``, ``check_config_main``.
 
 from __future__ import annotations
 
-import difflib
 import sys
-import types
 import typing
 from dataclasses import dataclass
-from datetime import date, datetime
+from datetime import datetime
+from functools import partial
 from pathlib import Path
 from typing import Annotated, Any, Literal
-from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
 import yaml
 from pydantic import (
@@ -58,29 +56,38 @@ from prosumer_daemon.domain.params import (
     Weights,
 )
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.yamlconfig import (
+    Loc,
+    check_timezone,
+    compose_and_load,
+    config_error,
+    duplicate_keys,
+    located,
+    parse_clock,
+    parse_local_datetime,
+    pydantic_message,
+    raw_at,
+    require,
+    short_repr,
+    syntax_error,
+)
+from prosumer_daemon.yamlconfig import (
+    yaml_path as yaml_path,  # re-exported: part of this module's API
+)
 
 # ---------------------------------------------------------------------------------------------
 # Value types
 
 
-def _require(ok: typing.Callable[[Any], bool], message: str) -> AfterValidator:
-    def check(value):
-        if not ok(value):
-            raise ValueError(message)
-        return value
-
-    return AfterValidator(check)
-
-
 Num = Annotated[float, Strict(), AllowInfNan(False)]  # a finite number; ints accepted, "1.5" not
 Count = Annotated[int, Strict()]
-Positive = Annotated[Num, _require(lambda v: v > 0, "must be > 0")]
-NonNegative = Annotated[Num, _require(lambda v: v >= 0, "must be ≥ 0")]
-NonPositive = Annotated[Num, _require(lambda v: v <= 0, "must be ≤ 0")]
-Efficiency = Annotated[Num, _require(lambda v: 0 < v <= 1, "must be in (0, 1]")]
-StableA = Annotated[Num, _require(lambda v: 0 < v <= 1, "must be in (0, 1] (a stable model)")]
-Percent = Annotated[Num, _require(lambda v: 0 <= v <= 100, "must be in [0, 100] %")]
-AtLeastOne = Annotated[Count, _require(lambda v: v >= 1, "must be an integer ≥ 1")]
+Positive = Annotated[Num, require(lambda v: v > 0, "must be > 0")]
+NonNegative = Annotated[Num, require(lambda v: v >= 0, "must be ≥ 0")]
+NonPositive = Annotated[Num, require(lambda v: v <= 0, "must be ≤ 0")]
+Efficiency = Annotated[Num, require(lambda v: 0 < v <= 1, "must be in (0, 1]")]
+StableA = Annotated[Num, require(lambda v: 0 < v <= 1, "must be in (0, 1] (a stable model)")]
+Percent = Annotated[Num, require(lambda v: 0 <= v <= 100, "must be in [0, 100] %")]
+AtLeastOne = Annotated[Count, require(lambda v: v >= 1, "must be an integer ≥ 1")]
 
 WEEKDAYS = ("mon", "tue", "wed", "thu", "fri", "sat", "sun")
 _FULL_WEEKDAYS = ("monday", "tuesday", "wednesday", "thursday", "friday", "saturday", "sunday")
@@ -95,32 +102,7 @@ def _weekday(value: Any) -> int:
     raise ValueError("must be a weekday name: " + ", ".join(WEEKDAYS))
 
 
-def _clock_minutes(value: Any) -> int:
-    """ "HH:MM" → minutes after local midnight; "24:00" (= 1440) is allowed as an end."""
-    message = 'must be a time "HH:MM" from 00:00 to 24:00'
-    text = value.strip() if isinstance(value, str) else ""
-    hh, sep, mm = text.partition(":")
-    if not (sep and hh.isdigit() and mm.isdigit() and len(hh) <= 2 and len(mm) == 2):
-        raise ValueError(message)
-    minutes = int(hh) * 60 + int(mm)
-    if int(mm) > 59 or minutes > 24 * 60:
-        raise ValueError(message)
-    return minutes
-
-
-def _local_datetime(value: Any) -> datetime:
-    """ISO local date-time without offset ("2021-12-24T00:00"; a bare date means midnight)."""
-    message = 'must be a local date-time "YYYY-MM-DDTHH:MM" without a UTC offset'
-    if isinstance(value, str):
-        try:
-            value = datetime.fromisoformat(value.strip())
-        except ValueError:
-            raise ValueError(message) from None
-    if isinstance(value, date) and not isinstance(value, datetime):
-        value = datetime(value.year, value.month, value.day)
-    if not isinstance(value, datetime) or value.tzinfo is not None:
-        raise ValueError(message)
-    return value
+_CLOCK_MESSAGE = 'must be a time "HH:MM" from 00:00 to 24:00'
 
 
 def _binary_steps(value: Any) -> int | None:
@@ -132,14 +114,6 @@ def _binary_steps(value: Any) -> int | None:
     raise ValueError('must be an integer ≥ 0 or "all"')
 
 
-def _timezone(value: str) -> str:
-    try:
-        ZoneInfo(value)
-    except (ZoneInfoNotFoundError, ValueError, OSError):  # OSError: e.g. "Europe" is a folder
-        raise ValueError("unknown time zone; use an IANA name such as Europe/Zurich") from None
-    return value
-
-
 def _band(value: tuple[float, float]) -> tuple[float, float]:
     if value[0] > value[1]:
         raise ValueError("band [lo, hi] needs lo ≤ hi")
@@ -147,9 +121,9 @@ def _band(value: tuple[float, float]) -> tuple[float, float]:
 
 
 Band = Annotated[tuple[Num, Num], AfterValidator(_band)]
-Clock = Annotated[int, BeforeValidator(_clock_minutes)]
+Clock = Annotated[int, BeforeValidator(partial(parse_clock, message=_CLOCK_MESSAGE))]
 Weekday = Annotated[int, BeforeValidator(_weekday)]
-LocalDateTime = Annotated[datetime, BeforeValidator(_local_datetime)]
+LocalDateTime = Annotated[datetime, BeforeValidator(parse_local_datetime)]
 BinarySteps = Annotated[int | None, BeforeValidator(_binary_steps)]
 
 # ---------------------------------------------------------------------------------------------
@@ -221,7 +195,7 @@ class RoomConfig(_Strict):
 
 class SiteInfoConfig(_Strict):
     name: str = Field(min_length=1)
-    timezone: Annotated[str, AfterValidator(_timezone)] = "Europe/Zurich"
+    timezone: Annotated[str, AfterValidator(check_timezone)] = "Europe/Zurich"
 
 
 class SpaceHeatingConfig(_Strict):
@@ -251,7 +225,7 @@ class BatteryConfig(_Strict):
     eta_ch: Efficiency
     eta_ds: Efficiency
     self_loss_pct_per_h: Annotated[
-        Num, _require(lambda v: 0 <= v < 100, "must be in [0, 100) % per hour")
+        Num, require(lambda v: 0 <= v < 100, "must be in [0, 100) % per hour")
     ] = 0.0
     soc_min_pct: Percent
 
@@ -259,7 +233,7 @@ class BatteryConfig(_Strict):
 class EvConfig(BatteryConfig):
     departure_soc_pct: Percent
     departure_margin_pct: Annotated[
-        Num, _require(lambda v: 0 <= v <= 20, "must be in [0, 20] %")] = 0.0
+        Num, require(lambda v: 0 <= v <= 20, "must be in [0, 20] %")] = 0.0
 
     @field_validator("departure_soc_pct")
     @classmethod
@@ -273,7 +247,7 @@ class EvConfig(BatteryConfig):
 class PvConfig(_Strict):
     beta0_kw: Num
     beta1_kw_per_w_m2: Annotated[
-        Num, _require(lambda v: v <= 0, "must be ≤ 0 (PV output is negative)")
+        Num, require(lambda v: v <= 0, "must be ≤ 0 (PV output is negative)")
     ]
     beta2_kw_per_c: Num
     curtailment: Annotated[bool, Strict()] = False
@@ -329,7 +303,7 @@ class BinariesConfig(_Strict):
 class SolverConfig(_Strict):
     mode: Literal["milp", "relaxed"] = "milp"
     time_limit_s: Positive = 10.0
-    mip_rel_gap: Annotated[Num, _require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.01
+    mip_rel_gap: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.01
     threads: AtLeastOne = 1
     huber_segments: AtLeastOne = 4
     soc_slack_segments: AtLeastOne = 4
@@ -339,10 +313,10 @@ class SolverConfig(_Strict):
 class FlexConfig(_Strict):
     rho_h: Positive = 6.0
     reward_g_per_kwh: Positive = 1.0
-    min_lead_time_min: Annotated[Num, _require(lambda v: 0 <= v <= 1440, "must be in [0, 1440]")
+    min_lead_time_min: Annotated[Num, require(lambda v: 0 <= v <= 1440, "must be in [0, 1440]")
                                  ] = 15
     tolerance_kw: Positive = 0.5
-    rebound_horizon_h: Annotated[Num, _require(lambda v: 0 <= v <= 24, "must be in [0, 24] h")
+    rebound_horizon_h: Annotated[Num, require(lambda v: 0 <= v <= 24, "must be in [0, 24] h")
                                  ] = 3.0
     envelope_validity_min: AtLeastOne = 30
 
@@ -351,7 +325,7 @@ class SiteConfig(_Strict):
     site: SiteInfoConfig
     model_dt_min: Annotated[
         Count,
-        _require(lambda v: v >= 1 and 60 % v == 0, "must divide 60 (e.g. 5, 10, 15, 30, 60)"),
+        require(lambda v: v >= 1 and 60 % v == 0, "must divide 60 (e.g. 5, 10, 15, 30, 60)"),
     ] = 15
     rooms: list[RoomConfig] = Field(min_length=1)
     space_heating: SpaceHeatingConfig
@@ -387,8 +361,6 @@ def device_max_kw(cfg: SiteConfig) -> dict[str, float]:
         + abs(pv.beta2_kw_per_c) * PV_REFERENCE_C,
     }
 
-
-Loc = tuple[str | int, ...]
 
 
 def _cross_checks(cfg: SiteConfig) -> list[tuple[Loc, str, Any]]:
@@ -555,139 +527,21 @@ class _Problem:
     has_value: bool = True
 
 
-def yaml_path(loc: Loc) -> str:
-    """('rooms', 1, 'model', 'a') → 'rooms[1].model.a'."""
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
-def _mapping_items(node: yaml.Node) -> list[tuple[yaml.Node, yaml.Node]]:
-    """Key/value node pairs of a mapping, including those merged in with ``<<: *anchor``."""
-    items = []
-    for key, value in node.value:
-        if key.tag == "tag:yaml.org,2002:merge":
-            merged = value.value if isinstance(value, yaml.SequenceNode) else [value]
-            for m in merged:
-                if isinstance(m, yaml.MappingNode):
-                    items.extend(_mapping_items(m))
-        else:
-            items.append((key, value))
-    return items
-
-
-def _line_of(root: yaml.Node | None, loc: Loc) -> int | None:
-    """1-based line of the deepest node of ``loc`` found in the composed YAML tree."""
-    if root is None:
-        return None
-    node, line = root, root.start_mark.line + 1
-    for part in loc:
-        if isinstance(node, yaml.MappingNode) and isinstance(part, str):
-            found = [(k, v) for k, v in _mapping_items(node) if k.value == part]
-            if not found:
-                break
-            key, node = found[-1]  # the last duplicate wins, as in yaml.safe_load
-            line = key.start_mark.line + 1
-        elif (
-            isinstance(node, yaml.SequenceNode) and isinstance(part, int) and part < len(node.value)
-        ):
-            node = node.value[part]
-            line = node.start_mark.line + 1
-        else:
-            break
-    return line
-
-
-def _duplicate_keys(node: yaml.Node, loc: Loc = ()) -> list[_Problem]:
-    """YAML silently keeps the last of two equal keys; an operator wants to hear about it."""
-    problems: list[_Problem] = []
-    if isinstance(node, yaml.MappingNode):
-        seen: dict[str, int] = {}
-        for key, value in node.value:
-            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
-                if key.value in seen:
-                    msg = f"duplicate key (first on line {seen[key.value]}); the last one would win"
-                    problems.append(_Problem((*loc, key.value), msg, has_value=False))
-                seen.setdefault(key.value, key.start_mark.line + 1)
-                problems += _duplicate_keys(value, (*loc, key.value))
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            problems += _duplicate_keys(item, (*loc, i))
-    return problems
-
-
-def _allowed_keys(loc: Loc) -> list[str] | None:
-    """The keys the schema allows in the mapping that contains ``loc[-1]`` (None if unknown)."""
-    tp: Any = SiteConfig
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue  # list items: the list type was unwrapped with its field
-        if not (isinstance(tp, type) and issubclass(tp, BaseModel)):
-            return None
-        fields = {f.alias or name: f for name, f in tp.model_fields.items()}
-        if part not in fields:
-            return None
-        tp = fields[part].annotation
-        while args := typing.get_args(tp):  # unwrap list[X] and X | None
-            if typing.get_origin(tp) in (typing.Union, types.UnionType):
-                tp = next(a for a in args if a is not type(None))
-            elif typing.get_origin(tp) is list:
-                tp = args[0]
-            else:
-                break
-    if isinstance(tp, type) and issubclass(tp, BaseModel):
-        return [f.alias or name for name, f in tp.model_fields.items()]
-    return None
-
-
 def _from_pydantic(err: dict) -> _Problem:
-    loc, kind = tuple(err["loc"]), err["type"]
-    if kind == "missing":
-        return _Problem(loc, "required key is missing", has_value=False)
-    if kind == "extra_forbidden":
-        message = "unknown key"
-        allowed = _allowed_keys(loc)
-        if allowed:
-            close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
-            message += f" (did you mean {close[0]}?)" if close else ""
-            message += "; allowed: " + ", ".join(allowed)
-        return _Problem(loc, message, err.get("input"))
-    message = err["msg"].removeprefix("Value error, ")
-    return _Problem(loc, message, err.get("input"))
-
-
-def _raw_at(data: Any, loc: Loc, default: Any) -> Any:
-    """The value at ``loc`` as the user wrote it (``default`` if it is not there)."""
-    for part in loc:
-        try:
-            data = data[part]
-        except (KeyError, IndexError, TypeError):
-            return default
-    return data
-
-
-def _short_repr(value: Any, limit: int = 80) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+    loc, missing = tuple(err["loc"]), err["type"] == "missing"
+    return _Problem(loc, pydantic_message(err, SiteConfig), err.get("input"), not missing)
 
 
 def _raise(source: str, problems: list[_Problem], root: yaml.Node | None) -> typing.NoReturn:
-    entries = []
-    for p in problems:
-        line = _line_of(root, p.loc)
-        where = yaml_path(p.loc) + (f" (line {line})" if line is not None else "")
-        message = p.message + (f" (got {_short_repr(p.value)})" if p.has_value else "")
-        entries.append((where, message))
-    count = f"{len(entries)} problem" + ("s" if len(entries) != 1 else "")
-    text = f"{source}: {count} in the site configuration:\n" + "\n".join(
-        f"  {where}: {message}" for where, message in entries
-    )
-    raise ConfigError(text, entries)
+    entries = [
+        (located(p.loc, root), p.message + (f" (got {short_repr(p.value)})" if p.has_value else ""))
+        for p in problems
+    ]
+    raise config_error(source, "site configuration", entries)
 
 
 def _parse(data: Any, source: str, root: yaml.Node | None) -> SiteParams:
-    problems = _duplicate_keys(root) if root is not None else []
+    problems = [_Problem(loc, msg, has_value=False) for loc, msg in duplicate_keys(root)]
     if data is None:
         raise ConfigError(f"{source}: the configuration is empty", [(source, "empty")])
     try:
@@ -695,9 +549,9 @@ def _parse(data: Any, source: str, root: yaml.Node | None) -> SiteParams:
     except ValidationError as err:
         problems += [_from_pydantic(e) for e in err.errors()]
         _raise(source, problems, root)
-    problems += [
-        _Problem(loc, msg, _raw_at(data, loc, value)) for loc, msg, value in _cross_checks(cfg)
-    ]
+    for loc, msg, value in _cross_checks(cfg):
+        found, raw = raw_at(data, loc)  # the value as written, else the checked one
+        problems.append(_Problem(loc, msg, raw if found else value))
     if problems:
         _raise(source, problems, root)
     return to_site_params(cfg)
@@ -705,24 +559,6 @@ def _parse(data: Any, source: str, root: yaml.Node | None) -> SiteParams:
 
 # ---------------------------------------------------------------------------------------------
 # Public API
-
-
-class _Loader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that keeps plain scalars with a colon as strings.
-
-    YAML 1.1 reads an unquoted ``20:00`` as the base-60 integer 1200 (but ``08:00`` as a string)
-    and ``2021-12-24T00:00:00`` as a datetime; an operator means the text in both cases.
-    """
-
-    _AS_STRING = frozenset(
-        ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float", "tag:yaml.org,2002:timestamp")
-    )
-
-    def resolve(self, kind, value, implicit):
-        tag = super().resolve(kind, value, implicit)
-        if kind is yaml.ScalarNode and implicit[0] and ":" in value and tag in self._AS_STRING:
-            return "tag:yaml.org,2002:str"
-        return tag
 
 
 def parse_site_config(data: dict, source: str = "<dict>") -> SiteParams:
@@ -740,14 +576,9 @@ def load_site_config(path: str | Path) -> SiteParams:
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
     try:
-        root = yaml.compose(text, Loader=_Loader)
-        data = yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
+        root, data = compose_and_load(text)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"{source} (line {mark.line + 1}, column {mark.column + 1})" if mark else source
-        problem = getattr(err, "problem", None) or str(err)
-        message = f"YAML syntax error: {problem}"
-        raise ConfigError(f"{where}: {message}", [(where, message)]) from err
+        raise syntax_error(source, err, column=True) from err
     return _parse(data, source, root)
 
 

@@ -1,8 +1,10 @@
 """Test factories: a paper-like site built in Python (independent of the YAML schema) and simple
-synthetic forecasts. Used by the model, optimisation and control tests."""
+synthetic forecasts (used by the model, optimisation and control tests); a flex envelope, DSO
+request/revocation bodies and a FlexService (used by the flex and DSO channel tests)."""
 
 from __future__ import annotations
 
+import uuid
 from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 
@@ -13,6 +15,7 @@ from prosumer_daemon.domain.params import (
     BandSchedule,
     BatteryParams,
     DhwParams,
+    FlexParams,
     GridParams,
     GridSpec,
     PvParams,
@@ -24,6 +27,10 @@ from prosumer_daemon.domain.params import (
 )
 from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import DEFAULT_STEPS_MIN
+from prosumer_daemon.flex.bands import compute_bands
+from prosumer_daemon.flex.envelope import Envelope
+from prosumer_daemon.flex.messages import FlexEnvelope
+from prosumer_daemon.flex.service import FlexService
 
 ALL_DAYS = (0, 1, 2, 3, 4, 5, 6)
 ROOM_BAND = BandSchedule(22.0, 23.0, (BandRule(ALL_DAYS, 8 * 60, 20 * 60, 21.0, 25.0),))
@@ -93,3 +100,54 @@ def state(site_: SiteParams, t_room: float = 22.5, t_dhw: float = 52.0, soc_bat:
 
 
 T0 = datetime(2021, 11, 15, 12, 0, tzinfo=UTC)
+
+
+# --- flexibility: envelope, DSO messages, service ----------------------------------------------
+
+FLEX_T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
+FLEX_STEPS = 96
+FLEX_SITE = "ch-umar"
+
+
+def make_envelope(t0=FLEX_T0, p_min=-10.0, p_max=10.0, flex_kwh=6.0) -> Envelope:
+    """Baseline 1 kW; the bounds allow ±flex_kwh around the baseline's cumulative energy."""
+    n = FLEX_STEPS
+    dt = np.full(n, 0.25)
+    base = np.concatenate([[0.0], np.cumsum(np.ones(n) * dt)])
+    ramp = np.minimum(np.arange(n + 1) * 0.25 * 20.0, flex_kwh)  # bounds open up quickly
+    upper, lower = base + ramp, base - ramp
+    pmin, pmax = np.full(n, p_min), np.full(n, p_max)
+    bands = compute_bands(upper, lower, base, pmin, pmax, dt)
+    msg = FlexEnvelope(
+        sent_at=t0, site_id=FLEX_SITE, envelope_id=uuid.uuid4(), sequence=1, valid_from=t0,
+        valid_until=t0 + timedelta(minutes=30), resolution=timedelta(minutes=15),
+        steps=[{"start": t0 + k * timedelta(minutes=15), "dt_h": 0.25} for k in range(n)],
+        baseline_kw=[1.0] * n, energy_bounds={"upper_kwh": list(upper), "lower_kwh": list(lower)},
+        power_limits_kw={"min": list(pmin), "max": list(pmax)},
+        bands=[[tuple(b) for b in row] for row in bands.bands])
+    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=np.ones(n), p_min_kw=pmin,
+                    p_max_kw=pmax, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base)
+
+
+def req(start_h=6.5, hours=2.0, power=0.0, rid=None, revision=1, **kw) -> dict:
+    """A FlexRequest body (a dict) sent at FLEX_T0 for a window starting start_h later."""
+    start = FLEX_T0 + timedelta(hours=start_h)
+    d = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": FLEX_T0.isoformat(),
+         "site_id": FLEX_SITE, "request_id": str(rid or uuid.uuid4()), "revision": revision,
+         "window_start": start.isoformat(), "window_end": (start + timedelta(hours=hours))
+         .isoformat(), "power_kw": power}
+    d.update(kw)
+    return d
+
+
+def revocation(rid, revision=1, reason="congestion gone") -> dict:
+    """A FlexRequestRevocation body (a dict) sent at FLEX_T0."""
+    return {"type": "FlexRequestRevocation", "schema_version": "1.0",
+            "sent_at": FLEX_T0.isoformat(), "site_id": FLEX_SITE, "request_id": str(rid),
+            "revision": revision, "reason": reason}
+
+
+def make_service() -> FlexService:
+    """A FlexService for FLEX_SITE (15 min lead time, 0.5 kW tolerance, 1 h rebound)."""
+    return FlexService(FLEX_SITE, FlexParams(min_lead_time_min=15, tolerance_kw=0.5,
+                                             rebound_horizon_h=1.0))

@@ -47,6 +47,7 @@ from pydantic import (
 
 from adapters.historian_sql.connection import has_password, redact
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.yamlconfig import config_error, yaml_path
 
 _UNITS = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(s|sec|min|m|h|d)?\s*$")
 _SECONDS = {None: 1, "s": 1, "sec": 1, "min": 60, "m": 60, "h": 3600, "d": 86400}
@@ -237,13 +238,6 @@ def cross_problems(mapping: HistorianMapping) -> list[tuple[str, str]]:
 # --- loading ---------------------------------------------------------------------------------
 
 
-def _path(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
 def _secret_urls(data: Any, loc: tuple = ()) -> list[tuple[str, str]]:
     """Every string in ``data`` that holds a URL with a password, as (path, message)."""
     found = []
@@ -254,7 +248,7 @@ def _secret_urls(data: Any, loc: tuple = ()) -> list[tuple[str, str]]:
         for i, value in enumerate(data):
             found += _secret_urls(value, (*loc, i))
     elif isinstance(data, str) and has_password(data):
-        found.append((_path(loc), "contains a URL with a password; put the password in "
+        found.append((yaml_path(loc), "contains a URL with a password; put the password in "
                       "$PROSUMER_HISTORIAN_PASSWORD or a credentials file, never in YAML "
                       f"(got {redact(data)!r})"))
     return found
@@ -276,14 +270,11 @@ def parse_mapping(data: Any, source: str = "<dict>") -> HistorianMapping:
                 msg = "unknown key"
             if e["type"] != "missing":
                 msg += f" (got {redact(repr(e.get('input')))[:80]})"
-            problems.append((_path(tuple(e["loc"])), msg))
+            problems.append((yaml_path(tuple(e["loc"])), msg))
     if mapping is not None:
         problems += cross_problems(mapping)
     if problems:
-        count = f"{len(problems)} problem" + ("s" if len(problems) != 1 else "")
-        text = f"{source}: {count} in the historian mapping:\n" + "\n".join(
-            f"  {where}: {message}" for where, message in problems)
-        raise ConfigError(text, problems)
+        raise config_error(source, "historian mapping", problems)
     return mapping
 
 

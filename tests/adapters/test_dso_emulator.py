@@ -3,7 +3,8 @@ envelope are accepted, outside ones rejected with the reason the envelope predic
 
 from datetime import timedelta
 
-from test_dso_pump import T0, make_envelope  # noqa: F401  (shared helpers)
+from factories import FLEX_T0 as T0
+from factories import make_envelope
 
 from adapters.dso.emulator import FileDso
 from adapters.dso.files import FileChannel

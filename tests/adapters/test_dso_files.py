@@ -8,7 +8,9 @@ import uuid
 from datetime import timedelta
 
 import pytest
-from test_dso_pump import SITE, T0, make_envelope, make_service, req, revocation
+from factories import FLEX_SITE as SITE
+from factories import FLEX_T0 as T0
+from factories import make_envelope, make_service, req, revocation
 
 from adapters.dso import files as files_mod
 from adapters.dso.files import FileChannel

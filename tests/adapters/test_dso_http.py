@@ -9,8 +9,10 @@ from datetime import timedelta
 
 import httpx
 import pytest
+from factories import FLEX_SITE as SITE
+from factories import FLEX_T0 as T0
+from factories import make_envelope, make_service, req
 from fastapi.testclient import TestClient
-from test_dso_pump import SITE, T0, make_envelope, make_service, req
 
 from adapters.dso.auth import TokenStore, load_tokens
 from adapters.dso.http_api import HttpChannel, create_app, serve, stop

@@ -1,56 +1,22 @@
 """Request validation order, idempotency, lifecycle and settlement of the FlexService."""
 
 import uuid
-from datetime import UTC, datetime, timedelta
+from datetime import timedelta
 
-import numpy as np
 import pytest
+from factories import FLEX_SITE as SITE
+from factories import FLEX_T0 as T0
+from factories import make_envelope, make_service, req, revocation
 
 from prosumer_daemon.domain.params import FlexParams
 from prosumer_daemon.errors import InputError
-from prosumer_daemon.flex.bands import compute_bands
-from prosumer_daemon.flex.envelope import Envelope
-from prosumer_daemon.flex.messages import FlexEnvelope, FlexRequest
+from prosumer_daemon.flex.messages import FlexRequest
 from prosumer_daemon.flex.service import FlexService
-
-T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
-N = 96
-SITE = "ch-umar"
-
-
-def make_envelope(t0=T0, p_min=-10.0, p_max=10.0, flex_kwh=6.0) -> Envelope:
-    """Baseline 1 kW; the bounds allow ±flex_kwh around the baseline's cumulative energy."""
-    dt = np.full(N, 0.25)
-    base = np.concatenate([[0.0], np.cumsum(np.ones(N) * dt)])
-    ramp = np.minimum(np.arange(N + 1) * 0.25 * 20.0, flex_kwh)  # bounds open up quickly
-    upper, lower = base + ramp, base - ramp
-    pmin, pmax = np.full(N, p_min), np.full(N, p_max)
-    bands = compute_bands(upper, lower, base, pmin, pmax, dt)
-    msg = FlexEnvelope(
-        sent_at=t0, site_id=SITE, envelope_id=uuid.uuid4(), sequence=1, valid_from=t0,
-        valid_until=t0 + timedelta(minutes=30), resolution=timedelta(minutes=15),
-        steps=[{"start": t0 + k * timedelta(minutes=15), "dt_h": 0.25} for k in range(N)],
-        baseline_kw=[1.0] * N, energy_bounds={"upper_kwh": list(upper), "lower_kwh": list(lower)},
-        power_limits_kw={"min": list(pmin), "max": list(pmax)},
-        bands=[[tuple(b) for b in row] for row in bands.bands])
-    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=np.ones(N), p_min_kw=pmin,
-                    p_max_kw=pmax, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base)
-
-
-def req(start_h=6.5, hours=2.0, power=0.0, rid=None, revision=1, **kw) -> dict:
-    start = T0 + timedelta(hours=start_h)
-    d = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": T0.isoformat(),
-         "site_id": SITE, "request_id": str(rid or uuid.uuid4()), "revision": revision,
-         "window_start": start.isoformat(), "window_end": (start + timedelta(hours=hours))
-         .isoformat(), "power_kw": power}
-    d.update(kw)
-    return d
 
 
 @pytest.fixture
 def svc():
-    s = FlexService(SITE, FlexParams(min_lead_time_min=15, tolerance_kw=0.5,
-                                     rebound_horizon_h=1.0))
+    s = make_service()
     s.publish(make_envelope())
     return s
 
@@ -177,8 +143,7 @@ def test_lifecycle_and_delivery_report(svc):
 def test_revocation(svc):
     rid = uuid.uuid4()
     svc.handle(req(rid=rid), T0)
-    rev = {"type": "FlexRequestRevocation", "schema_version": "1.0", "sent_at": T0.isoformat(),
-           "site_id": SITE, "request_id": str(rid), "revision": 1, "reason": "congestion gone"}
+    rev = revocation(rid)
     st = svc.handle(rev, T0 + timedelta(minutes=5))
     assert st.status.value == "REVOKED" and svc.windows() == []
     with pytest.raises(InputError):

@@ -11,14 +11,11 @@ Public API: :func:`load_twin_config`, :func:`parse_twin_config`.
 
 from __future__ import annotations
 
-import difflib
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
 import yaml
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.simulation.twin import params as tp
@@ -28,10 +25,17 @@ from prosumer_daemon.simulation.twin.schema import (
     StorageCfg,
     TwinCfg,
 )
+from prosumer_daemon.yamlconfig import (
+    Loc,
+    compose_and_load,
+    config_error,
+    located,
+    pydantic_message,
+    raw_at,
+    syntax_error,
+)
 
 # --------------------------------------------------------------------------------- cross checks
-
-Loc = tuple[str | int, ...]
 
 
 def _cross_checks(c: TwinCfg) -> list[tuple[Loc, str]]:
@@ -163,78 +167,6 @@ def to_twin_params(c: TwinCfg) -> tp.TwinParams:
 # ------------------------------------------------------------------------------ error reporting
 
 
-def _path(loc: Loc) -> str:
-    out = ""
-    for part in loc:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
-    return out or "(top level)"
-
-
-def _line(root: yaml.Node | None, loc: Loc) -> int | None:
-    if root is None:
-        return None
-    node, line = root, root.start_mark.line + 1
-    for part in loc:
-        if isinstance(node, yaml.MappingNode):
-            hits = [(k, v) for k, v in node.value if k.value == str(part)]
-            if not hits:
-                break
-            key, node = hits[-1]
-            line = key.start_mark.line + 1
-        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int) \
-                and part < len(node.value):
-            node = node.value[part]
-            line = node.start_mark.line + 1
-        else:
-            break
-    return line
-
-
-def _allowed(loc: Loc) -> list[str]:
-    """Keys allowed next to ``loc[-1]`` (for "did you mean")."""
-    tp_: Any = TwinCfg
-    for part in loc[:-1]:
-        if isinstance(part, int):
-            continue
-        if not (isinstance(tp_, type) and issubclass(tp_, BaseModel)):
-            return []
-        fields = {f.alias or n: f for n, f in tp_.model_fields.items()}
-        if part not in fields:
-            return []
-        tp_ = fields[part].annotation
-        while args := typing.get_args(tp_):
-            if typing.get_origin(tp_) in (typing.Union, types.UnionType):
-                tp_ = next(a for a in args if a is not type(None))
-            elif typing.get_origin(tp_) is list:
-                tp_ = args[0]
-            else:
-                break
-    if isinstance(tp_, type) and issubclass(tp_, BaseModel):
-        return [f.alias or n for n, f in tp_.model_fields.items()]
-    return []
-
-
-def _raw(data: Any, loc: Loc) -> tuple[bool, Any]:
-    for part in loc:
-        try:
-            data = data[part]
-        except (KeyError, IndexError, TypeError):
-            return False, None
-    return True, data
-
-
-def _message(err: dict) -> str:
-    kind = err["type"]
-    if kind == "missing":
-        return "required key is missing"
-    if kind == "extra_forbidden":
-        allowed = _allowed(tuple(err["loc"]))
-        close = difflib.get_close_matches(str(err["loc"][-1]), allowed, n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
-        return "unknown key" + hint + ("; allowed: " + ", ".join(allowed) if allowed else "")
-    return err["msg"].removeprefix("Value error, ")
-
-
 def _join(messages: list[str]) -> str:
     """One message for the branches of a union ("Input should be a valid number or list")."""
     head = "Input should be "
@@ -250,19 +182,14 @@ def _clean_loc(loc: tuple) -> Loc:
 
 
 def _fail(source: str, items: list[tuple[Loc, str]], data: Any, root: yaml.Node | None):
-    entries, seen = [], set()
+    entries = []
     for loc, msg in items:
-        line = _line(root, loc)
-        where = _path(loc) + (f" (line {line})" if line is not None else "")
-        found, value = _raw(data, loc)
-        text = msg + (f" (got {value!r})" if found and not isinstance(value, dict | list)
-                      else "")
-        if (where, text) not in seen:
-            seen.add((where, text))
-            entries.append((where, text))
-    head = f"{source}: {len(entries)} problem{'s' if len(entries) != 1 else ''} in the twin " \
-           "configuration:\n"
-    raise ConfigError(head + "\n".join(f"  {w}: {m}" for w, m in entries), entries)
+        found, value = raw_at(data, loc)
+        text = msg + (f" (got {value!r})" if found and not isinstance(value, dict | list) else "")
+        entry = (located(loc, root, merges=False), text)
+        if entry not in entries:
+            entries.append(entry)
+    raise config_error(source, "twin configuration", entries)
 
 
 def _parse(data: Any, source: str, root: yaml.Node | None) -> tp.TwinParams:
@@ -272,7 +199,8 @@ def _parse(data: Any, source: str, root: yaml.Node | None) -> tp.TwinParams:
     try:
         cfg = TwinCfg.model_validate(data)
     except ValidationError as err:
-        items = [(_clean_loc(tuple(e["loc"])), _message(e)) for e in err.errors()]
+        items = [(_clean_loc(tuple(e["loc"])), pydantic_message(e, TwinCfg))
+                 for e in err.errors()]
         # a union (number | mapping) reports every branch: keep the most specific location
         locs = {loc for loc, _ in items}
         merged: dict[Loc, list[str]] = {}
@@ -284,20 +212,6 @@ def _parse(data: Any, source: str, root: yaml.Node | None) -> tp.TwinParams:
     if problems:
         _fail(source, problems, data, root)
     return to_twin_params(cfg)
-
-
-class _Loader(yaml.SafeLoader):
-    """SafeLoader that keeps scalars containing ':' as strings (YAML 1.1 would read 20:00 as
-    the base-60 integer 1200 and date-times as datetimes)."""
-
-    _AS_STR = frozenset(("tag:yaml.org,2002:int", "tag:yaml.org,2002:float",
-                         "tag:yaml.org,2002:timestamp"))
-
-    def resolve(self, kind, value, implicit):
-        tag = super().resolve(kind, value, implicit)
-        if kind is yaml.ScalarNode and implicit[0] and ":" in value and tag in self._AS_STR:
-            return "tag:yaml.org,2002:str"
-        return tag
 
 
 def parse_twin_config(data: dict, source: str = "<dict>") -> tp.TwinParams:
@@ -313,11 +227,7 @@ def load_twin_config(path: str | Path) -> tp.TwinParams:
     except OSError as err:
         raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
     try:
-        root = yaml.compose(text, Loader=_Loader)
-        data = yaml.load(text, Loader=_Loader)  # noqa: S506 — a SafeLoader subclass
+        root, data = compose_and_load(text)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f"{source} (line {mark.line + 1})" if mark else source
-        msg = f"YAML syntax error: {getattr(err, 'problem', None) or err}"
-        raise ConfigError(f"{where}: {msg}", [(where, msg)]) from err
+        raise syntax_error(source, err, column=False) from err
     return _parse(data, source, root)

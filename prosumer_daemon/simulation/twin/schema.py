@@ -7,7 +7,8 @@ reporting and the conversion to ``TwinParams`` live in ``twin.config``.
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from functools import partial
+from typing import Annotated, Literal
 
 from pydantic import (
     AfterValidator,
@@ -19,65 +20,31 @@ from pydantic import (
     Strict,
 )
 
+from prosumer_daemon.yamlconfig import (
+    check_timezone,
+    parse_clock,
+    parse_local_datetime,
+    require,
+)
+
 # ---------------------------------------------------------------------------------- value types
-
-
-def _check(ok, message: str) -> AfterValidator:
-    def run(v):
-        if not ok(v):
-            raise ValueError(message)
-        return v
-
-    return AfterValidator(run)
-
 
 Num = Annotated[float, Strict(), AllowInfNan(False)]
 Int = Annotated[int, Strict()]
-Pos = Annotated[Num, _check(lambda v: v > 0, "must be > 0")]
-NonNeg = Annotated[Num, _check(lambda v: v >= 0, "must be ≥ 0")]
-Frac = Annotated[Num, _check(lambda v: 0 <= v <= 1, "must be in [0, 1]")]
-Eff = Annotated[Num, _check(lambda v: 0 < v <= 1, "must be in (0, 1]")]
-Pct = Annotated[Num, _check(lambda v: 0 <= v <= 100, "must be in [0, 100] %")]
-Azimuth = Annotated[Num, _check(lambda v: 0 <= v <= 360, "must be in [0, 360] degrees")]
+Pos = Annotated[Num, require(lambda v: v > 0, "must be > 0")]
+NonNeg = Annotated[Num, require(lambda v: v >= 0, "must be ≥ 0")]
+Frac = Annotated[Num, require(lambda v: 0 <= v <= 1, "must be in [0, 1]")]
+Eff = Annotated[Num, require(lambda v: 0 < v <= 1, "must be in (0, 1]")]
+Pct = Annotated[Num, require(lambda v: 0 <= v <= 100, "must be in [0, 100] %")]
+Azimuth = Annotated[Num, require(lambda v: 0 <= v <= 360, "must be in [0, 360] degrees")]
 Profile = Annotated[list[Frac], Field(min_length=24, max_length=24)]
 
 
-def _clock(v: Any) -> int:
-    """ "HH:MM" → minutes after local midnight ("24:00" allowed)."""
-    msg = 'must be a local time "HH:MM" from 00:00 to 24:00'
-    hh, sep, mm = v.strip().partition(":") if isinstance(v, str) else ("", "", "")
-    if not (sep and hh.isdigit() and mm.isdigit() and len(mm) == 2):
-        raise ValueError(msg)
-    minutes = int(hh) * 60 + int(mm)
-    if int(mm) > 59 or minutes > 1440:
-        raise ValueError(msg)
-    return minutes
+_CLOCK_MESSAGE = 'must be a local time "HH:MM" from 00:00 to 24:00'
 
-
-def _local(v: Any) -> datetime:
-    msg = 'must be a local date-time "YYYY-MM-DDTHH:MM" without a UTC offset'
-    if isinstance(v, str):
-        try:
-            v = datetime.fromisoformat(v.strip())
-        except ValueError:
-            raise ValueError(msg) from None
-    if not isinstance(v, datetime) or v.tzinfo is not None:
-        raise ValueError(msg)
-    return v
-
-
-def _tz(v: str) -> str:
-    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
-
-    try:
-        ZoneInfo(v)
-    except (ZoneInfoNotFoundError, ValueError, OSError):
-        raise ValueError("unknown time zone; use an IANA name such as Europe/Zurich") from None
-    return v
-
-
-Clock = Annotated[int, BeforeValidator(_clock)]
-LocalTime = Annotated[datetime, BeforeValidator(_local)]
+Clock = Annotated[int, BeforeValidator(
+    partial(parse_clock, message=_CLOCK_MESSAGE, two_digit_hours=False))]
+LocalTime = Annotated[datetime, BeforeValidator(partial(parse_local_datetime, accept_dates=False))]
 
 
 # --------------------------------------------------------------------------------------- schema
@@ -89,11 +56,11 @@ class _M(BaseModel):
 
 class TwinInfo(_M):
     name: str = Field(min_length=1)
-    timezone: Annotated[str, AfterValidator(_tz)] = "Europe/Zurich"
-    dt_s: Annotated[Int, _check(lambda v: 1 <= v <= 60 and 60 % v == 0,
-                                "must divide 60 (e.g. 60, 30, 20, 15, 10)")] = 60
-    pwm_period_min: Annotated[Int, _check(lambda v: v >= 1 and 15 % v == 0,
-                                          "must divide 15 (1, 3, 5 or 15)")] = 15
+    timezone: Annotated[str, AfterValidator(check_timezone)] = "Europe/Zurich"
+    dt_s: Annotated[Int, require(lambda v: 1 <= v <= 60 and 60 % v == 0,
+                                 "must divide 60 (e.g. 60, 30, 20, 15, 10)")] = 60
+    pwm_period_min: Annotated[Int, require(lambda v: v >= 1 and 15 % v == 0,
+                                           "must divide 15 (1, 3, 5 or 15)")] = 15
 
 
 class GlazingCfg(_M):
@@ -159,7 +126,7 @@ class CopCfg(_M):
     min_lift_k: Pos = 10.0
     cop_min: Pos = 1.0
     cop_max: Pos = 8.0
-    defrost_penalty_frac: Annotated[Num, _check(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.0
+    defrost_penalty_frac: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.0
     defrost_band_c: tuple[Num, Num] = (-7.0, 4.0)
 
 
@@ -170,7 +137,7 @@ class ActuationCfg(_M):
 
 class HeatingCurveCfg(_M):
     t_supply_design_c: Num = 32.0
-    t_amb_design_c: Annotated[Num, _check(lambda v: v < 20, "must be below 20 °C")] = -8.0
+    t_amb_design_c: Annotated[Num, require(lambda v: v < 20, "must be below 20 °C")] = -8.0
     t_supply_at_20c_c: Num = 24.0
     t_supply_min_c: Num = 22.0
     t_supply_max_c: Num = 40.0
@@ -203,8 +170,8 @@ class DhwHeatPumpCfg(_M):
 
 class TankCfg(_M):
     volume_l: Pos
-    layers: Annotated[Int, _check(lambda v: 6 <= v <= 200,
-                                  "must be an integer from 6 to 200 (a stratified tank)")]
+    layers: Annotated[Int, require(lambda v: 6 <= v <= 200,
+                                   "must be an integer from 6 to 200 (a stratified tank)")]
     ua_kw_per_k: NonNeg
     height_to_diameter: Pos = 2.5
     k_eff_w_per_m_k: NonNeg = 1.2
@@ -223,20 +190,20 @@ class StorageCfg(_M):
     p_ds_max_kw: NonNeg
     eta_ch: Eff
     eta_ds: Eff
-    self_discharge_pct_per_day: Annotated[Num, _check(lambda v: 0 <= v < 100,
-                                                      "must be in [0, 100) % per day")] = 0.0
-    taper_band_pct: Annotated[Num, _check(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
+    self_discharge_pct_per_day: Annotated[Num, require(lambda v: 0 <= v < 100,
+                                                       "must be in [0, 100) % per day")] = 0.0
+    taper_band_pct: Annotated[Num, require(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
 
 
 class PvCfg(_M):
-    latitude_deg: Annotated[Num, _check(lambda v: -90 <= v <= 90, "must be in [-90, 90]")]
-    longitude_deg: Annotated[Num, _check(lambda v: -180 <= v <= 180, "must be in [-180, 180]")]
-    tilt_deg: Annotated[Num, _check(lambda v: 0 <= v <= 90, "must be in [0, 90] degrees")]
+    latitude_deg: Annotated[Num, require(lambda v: -90 <= v <= 90, "must be in [-90, 90]")]
+    longitude_deg: Annotated[Num, require(lambda v: -180 <= v <= 180, "must be in [-180, 180]")]
+    tilt_deg: Annotated[Num, require(lambda v: 0 <= v <= 90, "must be in [0, 90] degrees")]
     azimuth_deg: Azimuth
     p_dc0_kw: NonNeg
     p_ac0_kw: Pos
     gamma_pdc_per_k: Num = -0.0037
-    system_loss_frac: Annotated[Num, _check(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.14
+    system_loss_frac: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.14
     albedo: Frac = 0.2
     u0_w_per_m2_k: Pos = 25.0
     u1_w_s_per_m3_k: NonNeg = 6.84
