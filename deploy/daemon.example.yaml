@@ -10,6 +10,7 @@ points:
 # ci_g_per_kwh, refreshed by your forecast fetch job
 forecast_table: /var/lib/prosumer-daemon/forecasts.csv
 dso_folder: /var/lib/prosumer-daemon/dso
+ev_schedule: /var/lib/prosumer-daemon/ev.csv   # the driver's plan: arrival_utc,departure_utc[,trip_kwh]
 status_file: /run/prosumer-daemon/status.json
 site_id: building-1
 solve_deadline_s: 120

@@ -601,7 +601,11 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     mpc = MpcController(site)
     channel = FileChannel(cfg.dso_folder) if cfg.dso_folder is not None else None
     flex = FlexStage(site, mpc, channel, site_id=cfg.site_id)
-    cycle = Cycle(site, historian=historian, forecasts=HistorianForecasts(builder, historian),
+    from prosumer_daemon.runtime.forecast_source import EvSchedule
+
+    ev = EvSchedule(cfg.ev_schedule) if cfg.ev_schedule is not None else None
+    cycle = Cycle(site, historian=historian,
+                  forecasts=HistorianForecasts(builder, historian, ev_schedule=ev),
                   controller=mpc, rules=RuleBasedController(site), guard=guard_for(site, maps),
                   routes=routes_for(devices), audit=audit, envelope=flex,
                   options=CycleOptions(site_id=cfg.site_id, solve_deadline_s=cfg.solve_deadline_s,

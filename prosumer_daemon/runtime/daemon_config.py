@@ -8,6 +8,9 @@ YAML (pydantic, unknown keys rejected); relative paths are resolved against the 
     forecast_table: /var/lib/prosumer-daemon/forecasts.csv   # time_utc, t_amb_c, ghi_w_per_m2,
                                            # ci_g_per_kwh on 15 min (written by a fetch job)
     dso_folder: /var/lib/prosumer-daemon/dso   # optional: file channel for envelopes/requests
+    ev_schedule: /var/lib/prosumer-daemon/ev.csv  # optional: the driver's plan (arrival_utc,
+                                           # departure_utc[,trip_kwh]); without it the EV is
+                                           # never planned as connected
     status_file: /run/prosumer-daemon/status.json
     site_id: building-1
     solve_deadline_s: 120
@@ -37,6 +40,7 @@ class _Model(BaseModel):
     forecast_table: str
     dso_folder: str | None = None
     status_file: str | None = None
+    ev_schedule: str | None = None
     site_id: str = Field("site", min_length=1, max_length=64)
     solve_deadline_s: float = Field(120.0, gt=0, le=600)
     grace_s: float = Field(180.0, gt=0, le=900)
@@ -54,6 +58,7 @@ class DaemonConfig:
     site_id: str
     solve_deadline_s: float
     grace_s: float
+    ev_schedule: Path | None = None
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -77,4 +82,4 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
 
     return DaemonConfig(path, p(m.site), p(m.historian), tuple(p(x) for x in m.points),
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,
-                        m.solve_deadline_s, m.grace_s)
+                        m.solve_deadline_s, m.grace_s, p(m.ev_schedule))

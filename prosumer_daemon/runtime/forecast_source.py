@@ -13,21 +13,76 @@ from __future__ import annotations
 
 from dataclasses import replace
 from datetime import datetime, timedelta
+from pathlib import Path
 
 import pandas as pd
+import structlog
 
 from prosumer_daemon.domain.signals import Forecasts
 from prosumer_daemon.ports import Historian
 from prosumer_daemon.simulation.experiment import STEP, ForecastBuilder, History
+from prosumer_daemon.simulation.reference_data import EvSession
 from prosumer_daemon.simulation.scenario_config import ForecastSettings, Scenario
+
+log = structlog.get_logger("prosumer_daemon.forecast_source")
+
+
+class EvSchedule:
+    """The driver's EV plan (DESIGN §1: EV availability is driver input) from a CSV file with
+    ``arrival_utc,departure_utc[,trip_kwh]`` (ISO times with offset). Re-read when the file
+    changes; a bad edit keeps the last good schedule and is reported once."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._stamp: tuple[float, int] | None = None
+        self._sessions: list[EvSession] = []
+        self.last_error = ""
+
+    def sessions(self) -> list[EvSession]:
+        try:
+            st = self.path.stat()
+        except OSError as err:
+            self._report(f"{self.path}: {err}")
+            return self._sessions
+        stamp = (st.st_mtime, st.st_size)
+        if stamp == self._stamp:
+            return self._sessions
+        self._stamp = stamp
+        try:
+            df = pd.read_csv(self.path)
+            rows = []
+            for i, r in df.iterrows():
+                a = pd.Timestamp(r["arrival_utc"])
+                d = pd.Timestamp(r["departure_utc"])
+                if a.tzinfo is None or d.tzinfo is None:
+                    raise ValueError(f"row {i + 2}: times need a UTC offset")
+                if d <= a:
+                    raise ValueError(f"row {i + 2}: departure_utc is not after arrival_utc")
+                trip = (float(r["trip_kwh"]) if "trip_kwh" in df and pd.notna(r["trip_kwh"])
+                        else 0.0)
+                rows.append(EvSession(a.tz_convert("UTC").to_pydatetime(),
+                                      d.tz_convert("UTC").to_pydatetime(), trip))
+        except (OSError, ValueError, KeyError) as err:
+            self._report(f"{self.path}: {err}")
+            return self._sessions
+        self._sessions = sorted(rows, key=lambda s: s.arrival_utc)
+        self.last_error = ""
+        return self._sessions
+
+    def _report(self, msg: str) -> None:
+        if msg != self.last_error:
+            log.warning("ev_schedule_rejected", error=msg)
+        self.last_error = msg
 
 
 class HistorianForecasts:
-    """``__call__(t0) -> Forecasts`` from the historian's recent history and a ForecastBuilder."""
+    """``__call__(t0) -> Forecasts`` from the historian's recent history and a ForecastBuilder;
+    ``ev_schedule`` (optional) refreshes the driver's EV plan every cycle."""
 
     def __init__(self, builder: ForecastBuilder, historian: Historian,
-                 lookback: timedelta = timedelta(days=8)):
+                 lookback: timedelta = timedelta(days=8), ev_schedule: EvSchedule | None = None):
         self.builder, self.historian, self.lookback = builder, historian, lookback
+        self.ev_schedule = ev_schedule
 
     def history(self, t0_utc: datetime) -> History:
         index = pd.date_range(t0_utc - self.lookback, t0_utc, freq=STEP)
@@ -40,6 +95,8 @@ class HistorianForecasts:
         return hist
 
     def __call__(self, t0_utc: datetime) -> Forecasts:
+        if self.ev_schedule is not None:
+            self.builder.sessions = self.ev_schedule.sessions()
         return self.builder.build(t0_utc, self.history(t0_utc))
 
 

@@ -248,3 +248,22 @@ def test_dry_run_writes_nothing(site):
     assert res.dry_run and res.values and res.level == "mpc"
     assert plc.writes == inv.writes == 0 and not audit.records
     assert cycle.last_written is None
+
+
+def test_ev_schedule_file_is_reread_and_a_bad_edit_keeps_the_last_good(tmp_path):
+    import os
+
+    from prosumer_daemon.runtime.forecast_source import EvSchedule
+
+    f = tmp_path / "ev.csv"
+    f.write_text("arrival_utc,departure_utc,trip_kwh\n"
+                 "2021-11-15T17:00:00+00:00,2021-11-16T06:00:00+00:00,12\n")
+    ev = EvSchedule(f)
+    s = ev.sessions()
+    assert len(s) == 1 and s[0].trip_kwh == 12.0 and s[0].arrival_utc.tzinfo is not None
+    f.write_text("arrival_utc,departure_utc\n2021-11-16T17:00:00,2021-11-17T06:00:00+00:00\n")
+    os.utime(f, (1, 2))  # a different stamp
+    assert ev.sessions() == s and "offset" in ev.last_error
+    f.write_text("arrival_utc,departure_utc\n2021-11-16T17:00:00Z,2021-11-17T06:00:00Z\n")
+    os.utime(f, (3, 4))
+    assert ev.sessions()[0].trip_kwh == 0.0 and ev.last_error == ""
