@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -73,6 +74,9 @@ class EnvelopeStage(Protocol):
     def __call__(self, state: PlantState, forecasts: Forecasts, plan: Plan, t0_utc: datetime,
                  publish: bool) -> tuple[Plan, dict | None]: ...
 
+
+# cycle records kept in memory while the audit store refuses writes (≈ 10 days)
+AUDIT_BACKLOG = 1000
 
 @dataclass(frozen=True)
 class DeviceRoute:
@@ -237,6 +241,7 @@ class Cycle:
         self._busy: asyncio.Future | None = None
         self._signals = _Transitions(self.log)
         self._sources = _Transitions(self.log)
+        self._pending_audit: deque[AuditRecord] = deque(maxlen=AUDIT_BACKLOG)
 
     # --- the signals the controller needs -------------------------------------------------
 
@@ -425,13 +430,18 @@ class Cycle:
             return
         reachable = True
         for r in self.routes:
+            name = r.device.name
             try:
                 await r.device.connect()
-                self._sources.update(f"device:{r.device.name}", None, "source")
+                # a peer can accept the TCP connect and still not answer (frozen, blackholed):
+                # every device must answer one read before any is written, so a dead one
+                # releases the whole batch instead of leaving it half applied
+                await r.device.read(sorted(r.points)[:1])
+                self._sources.update(f"device:{name}", None, "source")
             except Exception as err:
                 reachable = False
-                res.device_errors[r.device.name] = f"{type(err).__name__}: {err}"
-                self._sources.update(f"device:{r.device.name}", f"unreachable: {err}", "source")
+                res.device_errors[name] = f"{type(err).__name__}: {err}"
+                self._sources.update(f"device:{name}", f"unreachable: {err}", "source")
         health = CycleHealth(health.mpc_ok, health.previous_plan_valid, health.rules_ok,
                              devices_reachable=reachable, detail=health.detail)
         decision = self.ladder.step(health)
@@ -450,7 +460,8 @@ class Cycle:
                 wr = await r.device.write(vals)
             except Exception as err:
                 res.device_errors[name] = f"{type(err).__name__}: {err}"
-                self._sources.update(f"device:{name}", f"write failed: {err}", "source")
+                self._sources.update(f"device:{name}", f"unreachable: write failed: {err}",
+                                     "source")
                 continue
             written_any = True
             res.written[name] = {s.point: s for s in wr.statuses}
@@ -465,13 +476,19 @@ class Cycle:
     def _record(self, res: CycleResult) -> None:
         if self.options.dry_run or self.audit is None:
             return
+        # records that could not be stored (disk full, read-only, down) wait here, in order, and
+        # go first once the store takes writes again (the store is idempotent on cycle_id)
+        self._pending_audit.append(AuditRecord(res.cycle_id, res.t0_utc, res.payload()))
         try:
-            self.audit.append(AuditRecord(res.cycle_id, res.t0_utc, res.payload()))
+            while self._pending_audit:
+                self.audit.append(self._pending_audit[0])
+                self._pending_audit.popleft()
             res.audit_ok = True
             self._sources.update("audit", None, "source")
         except Exception as err:
             res.audit_ok = False
-            self._sources.update("audit", f"{type(err).__name__}: {err}", "source")
+            self._sources.update("audit", f"{type(err).__name__}: {err}", "source",
+                                 backlog=len(self._pending_audit))
 
     async def close(self) -> None:
         for r in self.routes:

@@ -88,6 +88,8 @@ class CycleGate:
         ``monotonic_s`` (``time.monotonic()``, optional; enables exact jump detection)."""
         _check_aware(scheduled)
         _check_aware(now)
+        # compare in UTC: two local times share one tzinfo, and Python then ignores a DST change
+        scheduled, now = scheduled.astimezone(UTC), now.astimezone(UTC)
         reason = self._reason(scheduled, now, monotonic_s)
         self._last_seen = (now, monotonic_s)
         if reason:

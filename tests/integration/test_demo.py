@@ -53,9 +53,9 @@ def test_demo_cycles_end_to_end(tmp_path):
 
 def test_plc_killed_and_restarted_mid_run(tmp_path):
     """The real OPC UA server dies for two cycles, later the Modbus inverter freezes for one: the
-    daemon keeps cycling, sees the failed write in the same cycle, releases the plant to local
-    control while the PLC is unreachable, recovers, and logs each transition once; the frozen
-    inverter is detected within its cycle (1 s timeout)."""
+    daemon keeps cycling; every device must answer a read before any is written, so each fault
+    releases the whole batch to local control in the cycle it happens (nothing half applied),
+    recovers, and logs each transition once; the frozen inverter is caught within its cycle."""
     lines: list[str] = []
     faults = {2: "kill_plc", 4: "restart_plc", 6: "freeze_inverter", 7: "thaw_inverter"}
     doc = asyncio.run(root.run_demo(tmp_path, cycles=9, history_days=1, echo=lines.append,
@@ -66,16 +66,16 @@ def test_plc_killed_and_restarted_mid_run(tmp_path):
             "select payload from prosumer_audit order by t_utc")]
     levels = [p["fallback_level"] for p in payloads]
     errors = [p.get("device_errors") or {} for p in payloads]
-    assert levels == ["mpc", "mpc", "mpc", "release", "mpc", "mpc", "mpc", "mpc", "mpc"]
-    assert "plc1" in errors[2] and "Unavailable" in errors[2]["plc1"]  # the write failed
-    assert "plc1" in errors[3] and payloads[3]["written"] == {}  # released: nothing written
+    assert levels == ["mpc", "mpc", "release", "release", "mpc", "mpc", "release", "mpc", "mpc"]
+    for k in (2, 3):
+        assert "Unavailable" in errors[k]["plc1"] and payloads[k]["written"] == {}
     assert errors[4] == {} and payloads[4]["read_back_verified"] == {"plc1": True,
                                                                       "inverters": True}
-    assert "inverters" in errors[6] and "Timeout" in errors[6]["inverters"]
+    assert "Timeout" in errors[6]["inverters"] and payloads[6]["written"] == {}
     assert errors[7] == {}
     log = [json.loads(x) for x in (tmp_path / "daemon.log.jsonl").read_text().splitlines()
            if x.startswith("{")]
     transitions = [(e.get("from_level"), e.get("to_level")) for e in log
                    if e.get("event") == "fallback"]
-    assert transitions == [("mpc", "release"), ("release", "mpc")]
+    assert transitions == [("mpc", "release"), ("release", "mpc")] * 2
     assert doc["kpis"]["cycles"] == 9

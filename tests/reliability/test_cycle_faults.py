@@ -1,0 +1,221 @@
+"""The real Cycle (fakes from tests/runtime/test_cycle.py for the other ports) under faults:
+a device behind a blackholed proxy, historian down / slow, solver time-out / failure, audit store
+disk-full / read-only."""
+
+from __future__ import annotations
+
+import sys
+import time
+from datetime import timedelta
+
+import pytest
+import sqlalchemy as sa
+from reliability_kit import ROOT, behind_proxy
+from structlog.testing import capture_logs
+
+from adapters.historian_sql import SqlAuditStore, SqlHistorian, load_mapping, write_measurements
+from prosumer_daemon.errors import SolverFailed, SolverTimeout, StorageError
+from prosumer_daemon.runtime.cycle import DeviceRoute
+
+sys.path.insert(0, str(ROOT / "tests/runtime"))
+import test_cycle as tc  # noqa: E402
+
+site = tc.site  # the fixture, reused
+STEP, T0, make, run_cycle = tc.STEP, tc.T0, tc.make, tc.run
+
+
+def _events(logs, name):
+    return [e for e in logs if e["event"] == name]
+
+
+async def _blackholed(site):
+    """Cycles 0 (pass), 1-3 (inverter blackholed), 4-5 (pass again) with a real ModbusDevice
+    behind a FaultProxy; returns the results, the logs of 1-3 and of 4-5, and the fake PLC."""
+    cycle, _, plc, _, _, _ = make(site)
+    async with behind_proxy("modbus", timeout_s=0.3, retries=0,
+                            connect_timeout_s=0.5) as (_, proxy, dev):
+        cycle.routes[1] = DeviceRoute(dev, cycle.routes[1].points, 2**16)
+        first = await cycle.run(T0)
+        await proxy.set_mode("blackhole")
+        n_plc = plc.writes
+        with capture_logs() as down_logs:
+            down = [await cycle.run(T0 + k * STEP) for k in (1, 2, 3)]
+        plc_writes_while_down = plc.writes - n_plc
+        await proxy.set_mode("pass")
+        with capture_logs() as up_logs:
+            up = [await cycle.run(T0 + k * STEP) for k in (4, 5)]
+    return first, down, up, down_logs, up_logs, plc_writes_while_down
+
+
+@pytest.mark.asyncio
+async def test_blackholed_device_cycle_never_crashes_and_recovers(site):
+    first, down, up, _, _, _ = await _blackholed(site)
+    assert first.level == "mpc" and first.writes_ok
+    for res in down:  # bounded by the device timeout, reported, never raised
+        assert res.device_errors["inverters"].startswith("DeviceTimeout")
+        assert not res.writes_ok and res.timings_s["write"] < 1.5
+    assert [r.level for r in up] == ["mpc", "mpc"] and all(r.writes_ok for r in up)
+
+
+@pytest.mark.asyncio
+async def test_blackholed_device_releases_once_and_recovers_once(site):
+    _, down, up, down_logs, up_logs, plc_writes = await _blackholed(site)
+    assert [r.level for r in down] == ["release"] * 3
+    assert plc_writes == 0  # release: nothing written anywhere
+    assert [(e["from_level"], e["to_level"]) for e in _events(down_logs, "fallback")] == [
+        ("mpc", "release")]
+    assert len(_events(down_logs, "source_lost")) == 1
+    assert not _events(down_logs, "source_recovered")
+    assert [(e["from_level"], e["to_level"]) for e in _events(up_logs, "fallback")] == [
+        ("release", "mpc")]
+    assert len(_events(up_logs, "source_recovered")) == 1
+
+
+# --- historian ----------------------------------------------------------------------------
+
+
+def _sqlite_historian(site, path, delay_s=0.0):
+    engine = sa.create_engine(f"sqlite:///{path}")
+    mapping = load_mapping(ROOT / "config/historian.example.yaml")
+    values = {f"t_room_c.{r}": 22.0 for r in site.room_names}
+    values.update(t_dhw_c=52.0, soc_bat_pct=40.0, soc_ev_pct=60.0, ev_connected=1.0)
+    rows = [(T0 - timedelta(minutes=m), {k: v + (m / 100 if k != "ev_connected" else 0)
+                                            for k, v in values.items()})
+            for m in (10, 5)]
+    write_measurements(engine, mapping, rows, create=True)
+    if delay_s:
+        sa.event.listen(engine, "before_cursor_execute", lambda *a: time.sleep(delay_s))
+    return SqlHistorian(engine, mapping)
+
+
+def _broken_historian(site):
+    def refuse():
+        import sqlite3
+
+        raise sqlite3.OperationalError("unable to open database file")
+
+    engine = sa.create_engine("sqlite://", creator=refuse)
+    return SqlHistorian(engine, load_mapping(ROOT / "config/historian.example.yaml"))
+
+
+def test_historian_down_degrades_every_signal_never_crashes(site, tmp_path):
+    cycle, *_ = make(site)
+    cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite")
+    assert not run_cycle(cycle, T0).degraded  # the real historian: all signals good
+    cycle.historian = _broken_historian(site)
+    with capture_logs() as logs:
+        res = run_cycle(cycle, T0 + STEP)
+        res2 = run_cycle(cycle, T0 + 2 * STEP)
+    assert set(res.degraded) == set(cycle.signals)
+    assert all("previous plan" in why for sig, why in res.degraded.items()
+               if sig != "ev_connected")
+    assert res.level == res2.level == "mpc" and res.writes_ok  # degraded, not crashed
+    assert len(_events(logs, "signal_lost")) == len(cycle.signals)  # once per signal
+
+
+def test_historian_unreadable_file_degrades(site, tmp_path):
+    cycle, *_ = make(site)
+    path = tmp_path / "h.sqlite"
+    cycle.historian = _sqlite_historian(site, path)
+    run_cycle(cycle, T0)
+    path.write_bytes(b"this is not a database" * 100)  # root ignores chmod: corrupt it
+    cycle.historian.engine.dispose()
+    res = run_cycle(cycle, T0 + STEP)
+    assert set(res.degraded) == set(cycle.signals) and res.level == "mpc" and res.writes_ok
+
+
+def test_slow_historian_delays_but_completes(site, tmp_path):
+    cycle, *_ = make(site)
+    cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite", delay_s=0.3)
+    res = run_cycle(cycle, T0)
+    assert not res.degraded and res.level == "mpc" and res.writes_ok
+    assert res.timings_s["read"] >= 0.3  # note: no read deadline, the read blocks the loop
+
+
+# --- solver -------------------------------------------------------------------------------
+
+
+class Failing:
+    """Wraps a controller: ``mode`` None passes through, else raises / hangs."""
+
+    def __init__(self, inner):
+        self.inner, self.mode = inner, None
+
+    def make_step(self, state, fc):
+        if self.mode == "timeout":
+            raise SolverTimeout("time limit without incumbent (test)")
+        if self.mode == "failed":
+            raise SolverFailed("infeasible (test)")
+        if self.mode == "hang":
+            time.sleep(0.6)
+        return self.inner.make_step(state, fc)
+
+
+@pytest.mark.parametrize("mode", ["timeout", "failed", "hang"])
+def test_solver_fault_previous_plan_then_rules(site, mode):
+    cycle, *_ = make(site, deadline=0.3)
+    cycle.controller = Failing(cycle.controller)
+    assert run_cycle(cycle, T0).level == "mpc"
+    cycle.controller.mode = mode
+    res = run_cycle(cycle, T0 + STEP)
+    assert res.level == "previous_plan" and res.source == "previous_plan" and res.writes_ok
+    if mode == "hang":
+        time.sleep(0.4)  # let the abandoned solve thread finish
+    res = run_cycle(cycle, T0 + timedelta(days=2))  # outside the previous plan
+    assert res.level == "rules" and res.source == "rules" and res.writes_ok
+
+
+# --- audit store --------------------------------------------------------------------------
+
+
+class FlakyAudit:
+    """A real SqlAuditStore whose append raises StorageError(kind) while ``kind`` is set."""
+
+    def __init__(self, store):
+        self.store, self.kind = store, None
+
+    def append(self, record):
+        if self.kind:
+            raise StorageError(f"audit append({record.cycle_id}): {self.kind} (test)",
+                               self.kind, "audit append")
+        return self.store.append(record)
+
+    def last(self, n=1):
+        return self.store.last(n)
+
+
+def _flaky(site, tmp_path):
+    cycle, _, plc, inv, _, _ = make(site)
+    cycle.audit = FlakyAudit(SqlAuditStore(sa.create_engine(f"sqlite:///{tmp_path}/a.sqlite")))
+    return cycle, plc, inv
+
+
+@pytest.mark.parametrize("kind", ["disk_full", "read_only"])
+def test_audit_store_failure_still_writes_and_reports(site, tmp_path, kind):
+    cycle, plc, inv = _flaky(site, tmp_path)
+    run_cycle(cycle, T0)
+    cycle.audit.kind = kind
+    n = plc.writes, inv.writes
+    with capture_logs() as logs:
+        res = run_cycle(cycle, T0 + STEP)
+        res2 = run_cycle(cycle, T0 + 2 * STEP)
+    assert res.writes_ok and (plc.writes, inv.writes) == (n[0] + 2, n[1] + 2)
+    assert res.audit_ok is False and res2.audit_ok is False
+    lost = _events(logs, "source_lost")
+    assert [e["source"] for e in lost] == ["audit"] and kind in lost[0]["problem"]
+    cycle.audit.kind = None
+    with capture_logs() as logs:
+        assert run_cycle(cycle, T0 + 3 * STEP).audit_ok is True
+    assert [e["source"] for e in _events(logs, "source_recovered")] == ["audit"]
+
+
+def test_audit_record_kept_for_retry(site, tmp_path):
+    cycle, _, _ = _flaky(site, tmp_path)
+    run_cycle(cycle, T0)
+    cycle.audit.kind = "disk_full"
+    failed = run_cycle(cycle, T0 + STEP)
+    cycle.audit.kind = None
+    run_cycle(cycle, T0 + 2 * STEP)
+    run_cycle(cycle, T0 + 3 * STEP)
+    ids = [r.cycle_id for r in cycle.audit.store.page()]
+    assert failed.cycle_id in ids

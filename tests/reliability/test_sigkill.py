@@ -1,0 +1,80 @@
+"""SIGKILL in the middle of a cycle's write phase, then a restart on the same audit DB
+(tests/reliability/killable_loop.py runs the real Cycle, SqlAuditStore and sim devices)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import sqlalchemy as sa
+
+HERE = Path(__file__).resolve().parent
+LOOP = HERE / "killable_loop.py"
+
+
+def _start(db, indices, slow):
+    return subprocess.Popen([sys.executable, str(LOOP), str(db), indices, str(slow)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                            cwd=HERE.parents[1])
+
+
+def _rows(db):
+    with sa.create_engine(f"sqlite:///{db}").connect() as conn:
+        return conn.execute(sa.text("select cycle_id, payload from prosumer_audit")).all()
+
+
+@pytest.fixture(scope="module")
+def killed_and_restarted(tmp_path_factory):
+    db = tmp_path_factory.mktemp("sigkill") / "audit.sqlite"
+    proc = _start(db, "0,1,2,3,4,5", slow=3)
+    lines, deadline = [], time.monotonic() + 40
+    try:
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line.split())
+            if line.startswith("HALF"):
+                os.kill(proc.pid, signal.SIGKILL)  # mid write batch: PLC written, inverter not
+                break
+    finally:
+        proc.kill()
+        proc.wait(10)
+    assert lines and lines[-1][0] == "HALF", lines
+    completed = [w[1] for w in lines if w[0] == "DONE"]
+    killed = lines[-1][1]
+    before = _rows(db)
+    # restart: the last completed cycle runs again (idempotent append), then time moves on
+    out = subprocess.run([sys.executable, str(LOOP), str(db), "2,4,5", "-1"], timeout=40,
+                         capture_output=True, text=True, cwd=HERE.parents[1])
+    assert out.returncode == 0, out.stderr[-2000:]
+    return completed, killed, before, _rows(db)
+
+
+def test_no_duplicate_and_no_lost_audit_rows(killed_and_restarted):
+    completed, killed, before, after = killed_and_restarted
+    assert completed == ["k-20211115T1200Z", "k-20211115T1215Z", "k-20211115T1230Z"]
+    assert sorted(r[0] for r in before) == completed  # every completed cycle was recorded
+    ids = [r[0] for r in after]
+    assert len(ids) == len(set(ids))  # cycle_id unique, the re-run cycle not duplicated
+    assert set(completed) <= set(ids)
+    assert {"k-20211115T1300Z", "k-20211115T1315Z"} <= set(ids)
+    assert killed not in ids  # the killed cycle never reached its record phase
+    first = dict(before)["k-20211115T1230Z"]
+    assert dict(after)["k-20211115T1230Z"] == first  # the first record is kept
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "Nothing flags a half-applied write batch: the Cycle records nothing before writing (no "
+    "intent record) and a restarted daemon does not notice the interrupted cycle, so the PLC "
+    "holding setpoints of a cycle with no audit row goes unreported"))
+def test_half_applied_write_batch_is_flagged(killed_and_restarted):
+    _, killed, _, after = killed_and_restarted
+    assert any(killed in cid or killed in payload for cid, payload in after), (
+        killed, [json.loads(p).get("fallback_level") for _, p in after])
