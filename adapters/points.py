@@ -254,7 +254,7 @@ def load_point_map(path: str | Path) -> PointMap:
     try:
         text = Path(path).read_text(encoding="utf-8")
         root, data = compose_and_load(text, yaml.SafeLoader)
-    except OSError as err:
+    except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
     except yaml.YAMLError as err:
         raise ConfigError(f"{source}: YAML syntax error: {err}", [(source, str(err))]) from err

@@ -3,10 +3,11 @@
 Pure functions, no IO. ``evaluate`` turns the rows read for one signal (newest first, raw units)
 into a ``Sample`` in canonical units; a rejected sample keeps its time and (finite) value for the
 record and says why in ``problem``. Checks run in this order and the first failure is reported:
-no sample → NULL/NaN/inf → stale (older than ``max_age``) → not boolean → out of range →
-flat-lined (same value within ``tolerance`` for ``samples`` samples, or for ``duration``).
+no sample → NULL / not a number (text, blob) / NaN / inf → stale (older than ``max_age``) →
+not boolean → out of range → flat-lined (same value within ``tolerance`` for ``samples``
+samples, or for ``duration``).
 
-Public API: ``evaluate``, ``fmt_age``.
+Public API: ``evaluate``, ``fmt_age``, ``as_float``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,17 @@ def fmt_age(delta: timedelta) -> str:
 
 def _num(x: float) -> str:
     return f"{x:.6g}"
+
+
+def as_float(raw: object) -> float | None:
+    """A stored value as a float, or None when it is not a number (e.g. text or a blob that a
+    foreign writer left in a numeric SQLite column: dynamic typing lets it in)."""
+    if isinstance(raw, str | bytes | bytearray | memoryview):
+        return None
+    try:
+        return float(raw)  # type: ignore[arg-type]
+    except (TypeError, ValueError, OverflowError):
+        return None
 
 
 def _flat(rows: Sequence[tuple[datetime, float]], cfg, value: float) -> str:
@@ -70,7 +82,10 @@ def evaluate(
     t_newest, raw = rows[0]
     if raw is None:
         return Sample(name, t_newest, None, "value is NULL (missing; SQLite stores NaN as NULL)")
-    raw = float(raw)
+    number = as_float(raw)
+    if number is None:
+        return Sample(name, t_newest, None, f"value is not a number: {str(raw)[:40]!r}")
+    raw = number
     if math.isnan(raw):
         return Sample(name, t_newest, None, "value is NaN")
     if math.isinf(raw):
@@ -91,9 +106,10 @@ def evaluate(
     if cfg.flatline is not None:
         finite = []
         for t, r in rows:
-            if r is None or not math.isfinite(float(r)):
+            r = as_float(r)
+            if r is None or not math.isfinite(r):
                 break
-            finite.append((t, a * float(r) + b))
+            finite.append((t, a * r + b))
         problem = _flat(finite, cfg.flatline, value)
         if problem:
             return Sample(name, t_newest, value, problem)

@@ -22,10 +22,11 @@ from datetime import UTC, datetime
 import sqlalchemy as sa
 from sqlalchemy.exc import SQLAlchemyError
 
-from adapters.historian_sql.checks import evaluate
+from adapters.historian_sql.checks import as_float, evaluate
 from adapters.historian_sql.connection import short_message, storage_error
 from adapters.historian_sql.mapping import HistorianMapping
 from adapters.historian_sql.schema import build_tables
+from prosumer_daemon.errors import StorageError
 from prosumer_daemon.ports import Sample
 
 log = logging.getLogger(__name__)
@@ -132,9 +133,13 @@ class SqlHistorian:
                 rows = conn.execute(q).all()
         except SQLAlchemyError as err:
             raise storage_error(err, f"historian history({signal})", self.engine) from err
+        except (ValueError, TypeError, OverflowError) as err:  # e.g. an unparsable timestamp
+            raise StorageError(f"historian history({signal}): unreadable rows: "
+                               f"{type(err).__name__}: {str(err)[:200]}", kind="error",
+                               operation=f"historian history({signal})") from err
         a, b = sig.factor_offset(signal)
-        return [(t, a * float(v) + b) for t, v in rows
-                if v is not None and math.isfinite(float(v))]
+        values = [(t, as_float(v)) for t, v in rows]
+        return [(t, a * v + b) for t, v in values if v is not None and math.isfinite(v)]
 
     # -- internals ---------------------------------------------------------------------------
 
@@ -150,6 +155,13 @@ class SqlHistorian:
                 log.warning("historian table %s unavailable: %s", tcfg.name, message)
             self._down[key] = message
             return {n: Sample(n, None, None, f"historian unavailable (table {tcfg.name}): "
+                              f"{message}") for n in names}
+        except (ValueError, TypeError, OverflowError) as err:  # e.g. an unparsable timestamp
+            message = f"{type(err).__name__}: {str(err)[:200]}"
+            if key not in self._down:
+                log.warning("historian table %s has unreadable rows: %s", tcfg.name, message)
+            self._down[key] = message
+            return {n: Sample(n, None, None, f"unreadable rows in table {tcfg.name}: "
                               f"{message}") for n in names}
         if self._down.pop(key, None) is not None:
             log.info("historian table %s available again", tcfg.name)

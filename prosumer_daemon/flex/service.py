@@ -322,8 +322,8 @@ def _request_id_of(raw) -> uuid.UUID | None:
     try:
         data = raw if isinstance(raw, dict) else json.loads(raw)
         return uuid.UUID(str(data["request_id"])) if data.get("type") == "FlexRequest" else None
-    except (ValueError, TypeError, KeyError, AttributeError):
-        return None
+    except (ValueError, TypeError, KeyError, AttributeError, RecursionError):
+        return None  # RecursionError: deeply nested JSON ("[[[[…"), already refused by parse
 
 
 def _stub(rid: uuid.UUID, site_id: str, now: datetime) -> FlexRequest:

@@ -37,6 +37,9 @@ def _redact(d: dict) -> dict:
     return out
 
 
+CHATTY_LOGGERS = ("asyncua",)
+
+
 def configure(json: bool = True, level: str | int = "INFO") -> None:
     """Configure structlog (and stdlib logging) once at start-up.
 
@@ -59,3 +62,7 @@ def configure(json: bool = True, level: str | int = "INFO") -> None:
         cache_logger_on_first_use=False,
     )
     logging.basicConfig(level=lvl, stream=sys.stderr, format="%(message)s", force=True)
+    # libraries that log whole protocol messages at DEBUG (asyncua: the ActivateSession request
+    # with the user's password) are held at INFO whatever the daemon's level
+    for name in CHATTY_LOGGERS:
+        logging.getLogger(name).setLevel(max(lvl, logging.INFO))
