@@ -377,7 +377,8 @@ def demo_line(res, rec=None) -> str:
 
 async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
-                   echo=print, faults: dict[int, str] | None = None) -> dict:
+                   echo=print, faults: dict[int, str | list[str]] | None = None,
+                   observe=None) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
@@ -385,7 +386,15 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     controller's models are identified from ``history_days`` of twin history under the
     rule-based controller (as the virtual experiment does). ``faults`` (cycle index → action
     ``kill_plc``, ``restart_plc``, ``freeze_inverter``, ``thaw_inverter``) injects server faults
-    before that cycle, for tests. Returns kpis.
+    before that cycle, for tests; a value may be a list of actions. The soak (``run_chaos``)
+    adds ``signal_<stale|missing|nan|out_of_range|flatline>:<signal>`` and ``signal_ok:<signal>``
+    (historian rows of one signal), ``solver_fail`` / ``solver_timeout`` / ``solver_ok`` (the
+    MPC's ``make_step`` raises SolverFailed / SolverTimeout), ``audit_fail`` / ``audit_ok`` (the
+    audit store's ``append`` raises StorageError(kind="disk_full")) and ``clock_jump`` (the cycle
+    clock skips one slot; the plant runs that slot on local control). ``observe`` (chaos mode):
+    called with ``("limits", point maps)`` once and ``("cycle", event dict)`` after each cycle;
+    an exception escaping a cycle is then counted in the event instead of ending the run.
+    Returns kpis.
     """
     import asyncio
     import json
@@ -492,19 +501,60 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
         step = {"i": 0}
         actions = {"kill_plc": plc.kill, "restart_plc": plc.restart,
                    "freeze_inverter": inv.freeze, "thaw_inverter": inv.thaw}
+        chaos = _ChaosHooks(mpc, audit, engine, mapping)
+        if observe is not None:
+            observe("limits", maps)
+
+        async def skipped_slot(t0):
+            """A slot without a daemon cycle (clock jump): the plant runs on local control."""
+            meas = twin.measure()
+            row_in = inputs.loc[pd.Timestamp(t0)]
+            write_measurements(engine, mapping, chaos.filter_rows(plant_link.measurement_rows(
+                t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"])))
+            try:
+                fc = forecasts(t0)
+            except Exception:  # noqa: BLE001 — the local controller then idles
+                fc = None
+            fb = local.make_step(state_from(meas), fc).setpoints if fc is not None else None
+            cmd = plant_link.TwinCommand(
+                phi_sh_kw=dict(fb.phi_sh_kw) if fb else {}, dhw_on=bool(fb and fb.dhw_on),
+                p_bat_kw=fb.p_bat_kw if fb else 0.0, p_ev_kw=fb.p_ev_kw if fb else 0.0)
+            rec = twin.step(cmd, 15)
+            write_measurements(engine, mapping, plant_link.step_rows(t0, rec))
+            flex.agent.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
+            tracker.observe(t0, meas.truth or meas, rec)
 
         async def one(t0):
             act = (faults or {}).get(step["i"])
+            idx = step["i"]
             step["i"] += 1
-            if act is not None:
-                done = actions[act]()
-                if asyncio.iscoroutine(done):
-                    await done
+            t0 = t0 + chaos.offset
+            for a in [act] if isinstance(act, str) else (act or []):
+                if a in actions:
+                    done = actions[a]()
+                    if asyncio.iscoroutine(done):
+                        await done
+                elif a == "clock_jump":
+                    await skipped_slot(t0)
+                    chaos.offset += STEP
+                    t0 = t0 + STEP
+                else:
+                    chaos.apply(a, t0)
             meas = twin.measure()
             row_in = inputs.loc[pd.Timestamp(t0)]
-            write_measurements(engine, mapping, plant_link.measurement_rows(
-                t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"]))
-            res = await cycle.run(t0)
+            write_measurements(engine, mapping, chaos.filter_rows(plant_link.measurement_rows(
+                t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"])))
+            crash = None
+            try:
+                res = await cycle.run(t0)
+            except Exception as err:
+                if observe is None:
+                    raise
+                crash, res = f"{type(err).__name__}: {err}", None
+            if observe is not None:
+                observe("cycle", chaos.event(idx, t0, res, crash))
+            if res is None:
+                res = _CrashedCycle(t0)
             try:
                 pv = {n: await plc.get(n) for n, p in plc.map.points.items() if p.writable}
             except Exception:  # noqa: BLE001 — a killed PLC: the plant runs on local control
@@ -535,7 +585,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             row["plc_local_control"] = c_plc is None
             row["inverter_local_control"] = c_inv is None
             rows.append(row)
-            echo(demo_line(res, rec))
+            echo(demo_line(res, rec) if crash is None else f"{t0:%Y-%m-%d %H:%M}Z CRASH {crash}")
 
         try:
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
@@ -740,3 +790,166 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
             await cycle.close()
 
     return asyncio.run(main())
+
+
+# --- the soak (issue 6): fault hooks for run_demo, run_chaos ---------------------------------
+
+
+class _CrashedCycle:
+    """Stands in for the CycleResult of a cycle that raised (the plant runs on local control)."""
+
+    def __init__(self, t0):
+        self.t0_utc, self.level, self.forecasts, self.report = t0, "crash", None, None
+
+
+class _ChaosHooks:
+    """The soak's fault injection inside ``run_demo``: wraps the MPC's ``make_step`` and the audit
+    store's ``append`` (both pass through while no fault is active), rewrites or deletes one
+    signal's historian rows, and keeps the clock offset of clock jumps."""
+
+    def __init__(self, mpc, audit, engine, mapping):
+        from datetime import timedelta
+
+        from prosumer_daemon.errors import SolverFailed, SolverTimeout, StorageError
+
+        self.offset = timedelta(0)
+        self.solver: str | None = None
+        self.audit_down = False
+        self.signals: dict[str, list] = {}  # signal → [kind, held value]
+        self.engine, self.mapping = engine, mapping
+        solve, append = mpc.make_step, audit.append
+
+        def make_step(state, forecasts):
+            if self.solver == "fail":
+                raise SolverFailed("chaos: injected solver failure")
+            if self.solver == "timeout":
+                raise SolverTimeout("chaos: injected solver time-out (no incumbent)")
+            return solve(state, forecasts)
+
+        def append_record(record):
+            if self.audit_down:
+                raise StorageError("chaos: injected disk full", kind="disk_full",
+                                   operation="audit append")
+            return append(record)
+
+        mpc.make_step = make_step
+        audit.append = append_record
+
+    def apply(self, action: str, t0) -> None:
+        name, _, arg = action.partition(":")
+        if name in ("solver_fail", "solver_timeout", "solver_ok"):
+            self.solver = {"solver_fail": "fail", "solver_timeout": "timeout"}.get(name)
+        elif name in ("audit_fail", "audit_ok"):
+            self.audit_down = name == "audit_fail"
+        elif name == "signal_ok":
+            self.signals.pop(arg, None)
+        elif name.startswith("signal_"):
+            kind = name.removeprefix("signal_")
+            if kind not in ("stale", "missing", "nan", "out_of_range", "flatline"):
+                raise ValueError(f"unknown fault action {action!r}")
+            self.signals[arg] = [kind, None]
+            if kind in ("stale", "missing"):
+                from datetime import timedelta
+
+                sig = self.mapping.signals[arg]
+                keep = sig.max_age + timedelta(minutes=15) if kind == "stale" \
+                    else timedelta(days=3)
+                self._delete_since(arg, t0 - keep)
+        else:
+            raise ValueError(f"unknown fault action {action!r}")
+
+    def _delete_since(self, signal: str, cutoff) -> None:
+        import sqlalchemy as sa
+
+        from adapters.historian_sql.schema import build_tables
+
+        sig = self.mapping.signals[signal]
+        tcfg = self.mapping.tables[sig.table]
+        table = build_tables(self.mapping)[1][sig.table]
+        with self.engine.begin() as conn:
+            conn.execute(sa.delete(table).where(table.c[tcfg.tag_column] == sig.tag,
+                                                table.c[tcfg.time_column] > cutoff))
+
+    def filter_rows(self, rows: list) -> list:
+        """The twin's measurement rows with the active signal faults applied."""
+        from datetime import timedelta
+
+        if not self.signals:
+            return rows
+        out = []
+        for t, values in rows:
+            values = dict(values)
+            for signal, st in self.signals.items():
+                kind = st[0]
+                if signal not in values:
+                    continue
+                if kind in ("stale", "missing"):
+                    values.pop(signal)
+                elif kind == "nan":
+                    values[signal] = float("nan")
+                elif kind == "out_of_range":
+                    hi = self.mapping.signals[signal].max
+                    values[signal] = 7.0 if hi is None else hi + 50.0
+                elif kind == "flatline":
+                    if st[1] is None:  # a stuck sensor: its value repeated, rows back-filled
+                        st[1] = float(values[signal])
+                        fl = self.mapping.signals[signal].flatline
+                        n = (fl.samples or 24) if fl is not None else 24
+                        out += [(t - timedelta(seconds=k), {signal: st[1]})
+                                for k in range(n, 0, -1)]
+                    values[signal] = st[1]
+            out.append((t, values))
+        return out
+
+    def event(self, i: int, t0, res, crash: str | None) -> dict:
+        if res is None:
+            return {"i": i, "t0": t0.timestamp(), "cycle_id": None, "level": None,
+                    "audit_ok": None, "storage_fault": self.audit_down, "written": {},
+                    "refused": 0, "crash": crash}
+        return {"i": i, "t0": t0.timestamp(), "cycle_id": res.cycle_id, "level": res.level,
+                "audit_ok": res.audit_ok, "storage_fault": self.audit_down,
+                "written": {d: {p: s.value for p, s in st.items() if s.ok}
+                            for d, st in res.written.items()},
+                "refused": sum(not s.ok for st in res.written.values() for s in st.values()),
+                "degraded": sorted(res.degraded), "crash": crash,
+                "healthy": bool(res.level == "mpc" and res.writes_ok and not res.degraded
+                                and res.audit_ok is not False)}
+
+
+async def run_chaos(out_dir: str | Path = "chaos-output", cycles: int = 2000, seed: int = 0, *,
+                    history_days: int = 1, echo=print, every: int = 50) -> dict:
+    """The soak: ``run_demo`` for ``cycles`` accelerated cycles with a seeded random fault
+    schedule (``runtime/chaos.py``); returns the figures (also the ``--json`` document)."""
+    import json
+    import sqlite3
+    import time as _time
+    from dataclasses import asdict
+
+    from prosumer_daemon.runtime import chaos as ch
+
+    wall0 = _time.perf_counter()
+    schedule = ch.make_schedule(cycles, seed)
+    events: list[dict] = []
+    rss: list[float] = []
+    limits: dict = {}
+
+    def observe(kind: str, data) -> None:
+        if kind == "limits":
+            limits.update(ch.limits_from_maps(data))
+            return
+        events.append(data)
+        rss.append(ch.rss_mb())
+        if echo is not None and (data["crash"] or len(events) % every == 0):
+            echo(f"cycle {len(events)}/{cycles}: level {data['level']}, rss {rss[-1]:.0f} MB"
+                 + (f", CRASH {data['crash']}" if data["crash"] else ""))
+
+    await run_demo(out_dir, cycles=cycles, seed=seed, history_days=history_days,
+                   echo=lambda _line: None, faults=ch.fault_actions(schedule), observe=observe)
+    with sqlite3.connect(Path(out_dir) / "audit.sqlite") as db:
+        payloads = {cid: json.loads(p) for cid, p in
+                    db.execute("select cycle_id, payload from prosumer_audit")}
+    m = ch.soak_metrics(events, schedule, payloads, limits, rss_mb=rss)
+    m["refused_point_writes"] = sum(e["refused"] for e in events)
+    m.update(seed=seed, wall_s=round(_time.perf_counter() - wall0, 1),
+             schedule=[asdict(f) for f in schedule])
+    return m

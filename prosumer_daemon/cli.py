@@ -291,6 +291,39 @@ def demo(
 
 
 @app.command()
+def chaos(
+    cycles: int = typer.Option(2000, min=1, help="accelerated cycles (≈ 0.35 s each)"),
+    seed: int = typer.Option(0, help="fault schedule and twin seed (reproducible)"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the figures as JSON here"),
+    out: Path = typer.Option(Path("chaos-output"), help="output folder (audit, historian, logs)"),
+    history_days: int = typer.Option(1, min=1, help="days of twin history for identification"),
+) -> None:
+    """Soak: the demo daemon against the twin with seeded random faults (PLC kill, inverter
+    freeze, historian signal faults, solver failure/time-out, audit disk full, clock jump)."""
+    import asyncio
+
+    from prosumer_daemon import app as root
+
+    try:
+        m = asyncio.run(root.run_chaos(out, cycles, seed, history_days=history_days,
+                                       echo=lambda s: typer.echo(s, err=True)))
+    except (ProsumerError, ValueError) as err:
+        _fail(err)
+    typer.echo(f"{m['cycles']} cycles in {m['wall_s']:.0f} s: crashes {m['crashes']}, unsafe "
+               f"setpoints {m['unsafe_setpoints']}, undecided {m['undecided_cycles']}, audit "
+               f"rows lost {m['audit_rows_lost']} (+{m['audit_rows_not_written_storage_fault']} "
+               f"not written during storage faults), memory growth {m['memory_growth_mb']} MB")
+    typer.echo(f"fallbacks {m['fallbacks']}")
+    typer.echo(f"recovery_s {m['recovery_s']}")
+    typer.echo(f"faults {m['faults_injected']}")
+    if json_out is not None:
+        json_out.write_text(json.dumps(m, indent=1) + "\n")
+        typer.echo(f"wrote {json_out}")
+    bad = m["crashes"] + m["unsafe_setpoints"] + m["undecided_cycles"] + m["audit_rows_lost"]
+    raise typer.Exit(code=1 if bad else 0)
+
+
+@app.command()
 def once(
     config: Path = typer.Option(..., help="daemon YAML (see deploy/daemon.example.yaml)"),
     dry_run: bool = typer.Option(False, "--dry-run", help="write nothing: print what it would"),
