@@ -259,3 +259,19 @@ def load_point_map(path: str | Path) -> PointMap:
     except yaml.YAMLError as err:
         raise ConfigError(f"{source}: YAML syntax error: {err}", [(source, str(err))]) from err
     return parse_point_map(data, source, root)
+
+
+def split_refused(pmap: PointMap, values, encode):
+    """Per point of a write: refused ones as failed ``PointStatus`` entries (see ``refusal``), the
+    rest encoded with ``encode(point, value)``. Returns ``(statuses, encoded)``."""
+    from prosumer_daemon.ports import PointStatus
+
+    statuses, encoded = {}, {}
+    for name, value in values.items():
+        point = pmap.points.get(name)
+        why = refusal(name, point, value)
+        if why:
+            statuses[name] = PointStatus(name, False, value, why)
+        else:
+            encoded[name] = encode(point, value)
+    return statuses, encoded

@@ -29,7 +29,7 @@ from adapters.modbus.codec import (
     encode,
     plan_blocks,
 )
-from adapters.points import PointMap, refusal
+from adapters.points import PointMap, split_refused
 from prosumer_daemon.ports import PointStatus, WriteResult
 
 log = logging.getLogger(__name__)
@@ -144,15 +144,7 @@ class ModbusDevice:
         """Write valid values in FC16 blocks, read back with FC3 and compare registers."""
         t0 = time.monotonic()
         async with self._lock:
-            statuses: dict[str, PointStatus] = {}
-            encoded: dict[str, list[int]] = {}
-            for name, value in values.items():
-                point = self.map.points.get(name)
-                why = refusal(name, point, value)
-                if why:
-                    statuses[name] = PointStatus(name, False, value, why)
-                else:
-                    encoded[name] = encode(point, value)
+            statuses, encoded = split_refused(self.map, values, encode)
             if not encoded:
                 return WriteResult(tuple(statuses.values()), False, time.monotonic() - t0)
             await self.connect()

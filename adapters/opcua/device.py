@@ -30,7 +30,7 @@ from asyncua.crypto import security_policies
 from asyncua.ua.uaerrors import UaError
 
 from adapters.errors import DeviceError, DeviceTimeout, DeviceUnavailable
-from adapters.points import Point, PointMap, from_raw, refusal, to_raw
+from adapters.points import Point, PointMap, from_raw, split_refused, to_raw
 from prosumer_daemon.ports import PointStatus, WriteResult
 
 log = logging.getLogger(__name__)
@@ -209,15 +209,7 @@ class OpcUaDevice:
         """One batched Write of the valid values, then read back and compare."""
         t0 = time.monotonic()
         async with self._lock:
-            statuses: dict[str, PointStatus] = {}
-            raws: dict[str, object] = {}
-            for name, value in values.items():
-                point = self.map.points.get(name)
-                why = refusal(name, point, value)
-                if why:
-                    statuses[name] = PointStatus(name, False, value, why)
-                else:
-                    raws[name] = to_raw(point, value)
+            statuses, raws = split_refused(self.map, values, to_raw)
             if not raws:
                 return WriteResult(tuple(statuses.values()), False, time.monotonic() - t0)
             await self.connect()
