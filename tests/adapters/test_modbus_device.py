@@ -8,20 +8,10 @@ import pytest
 from adapters.errors import DeviceTimeout, DeviceUnavailable
 from adapters.modbus.codec import decode, encode
 from adapters.modbus.device import ModbusDevice
-from adapters.points import load_point_map, parse_point_map
+from adapters.points import parse_point_map
 from adapters.sim.plc_servers import SimModbusServer
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture
-def opcua_map():
-    return load_point_map(ROOT / "config/points/plc-opcua.example.yaml")
-
-
-@pytest.fixture
-def modbus_map():
-    return load_point_map(ROOT / "config/points/inverter-modbus.example.yaml")
 
 
 SETPOINTS = {"p_bat_kw": 3.5, "p_ev_kw": -6.78, "p_pv_limit_kw": 4.2, "heartbeat": 7,

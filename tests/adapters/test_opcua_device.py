@@ -8,20 +8,9 @@ from asyncua import ua
 
 from adapters.errors import DeviceError, DeviceTimeout, DeviceUnavailable
 from adapters.opcua.device import OpcUaDevice
-from adapters.points import load_point_map
 from adapters.sim.plc_servers import SimOpcUaServer, make_certificate
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture
-def opcua_map():
-    return load_point_map(ROOT / "config/points/plc-opcua.example.yaml")
-
-
-@pytest.fixture
-def modbus_map():
-    return load_point_map(ROOT / "config/points/inverter-modbus.example.yaml")
 
 
 SETPOINTS = {"phi_sh_272_kw": 1.1, "phi_sh_273_kw": 0.3, "phi_sh_274_kw": 0.0, "p_sh_kw": 0.35,

@@ -10,16 +10,6 @@ from prosumer_daemon.errors import ConfigError
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture
-def opcua_map():
-    return load_point_map(ROOT / "config/points/plc-opcua.example.yaml")
-
-
-@pytest.fixture
-def modbus_map():
-    return load_point_map(ROOT / "config/points/inverter-modbus.example.yaml")
-
-
 MPC_SETPOINTS = {"phi_sh_272_kw", "phi_sh_273_kw", "phi_sh_274_kw", "p_sh_kw", "dhw_on",
                  "p_dhw_kw", "p_bat_kw", "p_ev_kw", "p_pv_limit_kw"}
 
