@@ -6,9 +6,10 @@ encoded (scaled integers or float32/64 with word order), merged into contiguous 
 one FC16 per block (≤ 123 registers); then every written block is read back with FC3 and compared
 register by register. Writes are idempotent: a retry re-sends the same block.
 
-A frozen server is detected after ``timeout_s · (retries + 1)``; any connection-level failure
-closes the client and raises ``DeviceUnavailable``/``DeviceTimeout``; the next call reconnects.
-pymodbus' own reconnect loop is disabled (``reconnect_delay=0``) so that state is ours.
+A frozen server is detected after ``timeout_s · (retries + 1)``; a reset connection at once (the
+request in flight is failed on disconnect). Any connection-level failure closes the client and
+raises ``DeviceUnavailable``/``DeviceTimeout``; the next call reconnects. pymodbus' own
+reconnect loop is disabled (``reconnect_delay=0``) so that state is ours.
 """
 
 from __future__ import annotations
@@ -33,6 +34,26 @@ from adapters.points import PointMap, split_refused
 from prosumer_daemon.ports import PointStatus, WriteResult
 
 log = logging.getLogger(__name__)
+
+
+def _fail_pending_on_disconnect(client: AsyncModbusTcpClient) -> None:
+    """Make a lost connection fail the request in flight at once.
+
+    pymodbus 3.16 leaves the pending response future alone when the peer resets the connection,
+    so the request would wait out ``timeout · (retries + 1)``; this fails it with
+    ``ConnectionException``.
+    """
+    ctx = client.ctx
+    on_disconnected = ctx.callback_disconnected
+
+    def failing(exc: Exception | None) -> None:
+        on_disconnected(exc)
+        pending = ctx.response_future
+        if not pending.done():
+            pending.set_exception(ConnectionException(f"connection lost: {exc!r}"))
+            pending.exception()  # retrieved: no "never retrieved" warning when nobody waits
+
+    ctx.callback_disconnected = failing
 
 
 class ModbusDevice:
@@ -73,6 +94,7 @@ class ModbusDevice:
             client.close()
             raise self._lost(f"cannot connect to {dev.host}:{dev.port}")
         client.set_max_no_responses(1)
+        _fail_pending_on_disconnect(client)
         self._client = client
         if self._lost_logged:
             log.info("modbus device %s: connection recovered", self.name)

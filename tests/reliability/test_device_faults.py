@@ -132,11 +132,7 @@ async def test_proxy_is_local_and_bounded():
 
 
 @pytest.mark.parametrize("protocol", [
-    pytest.param("modbus", marks=pytest.mark.xfail(strict=True, reason=(
-        "ModbusDevice: a connection reset while a request is in flight is not seen as a lost "
-        "connection; pymodbus waits out timeout x (retries+1) and it is reported as "
-        "DeviceTimeout (4 s here) instead of DeviceUnavailable at once"))),
-    "opcua"])
+    "modbus", "opcua"])
 @pytest.mark.asyncio
 async def test_reset_mid_request_is_unavailable_at_once(protocol):
     async with behind_proxy(protocol, timeout_s=2.0, connect_timeout_s=2.0) as (sim, proxy, dev):
