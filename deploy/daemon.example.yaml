@@ -12,6 +12,9 @@ forecast_table: /var/lib/prosumer-daemon/forecasts.csv
 dso_folder: /var/lib/prosumer-daemon/dso
 ev_schedule: /var/lib/prosumer-daemon/ev.csv   # the driver's plan: arrival_utc,departure_utc[,trip_kwh]
 status_file: /run/prosumer-daemon/status.json
+# write-ahead note of each write batch: a batch a killed daemon left half applied is recorded as
+# <cycle_id>-interrupted after the restart (persistent storage: /run is emptied on stop)
+write_journal: /var/lib/prosumer-daemon/write-journal.json
 site_id: building-1
 solve_deadline_s: 120
 grace_s: 180

@@ -412,6 +412,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
         make_engine,
         write_measurements,
     )
+    from adapters.journal import FileWriteJournal
     from adapters.modbus.device import ModbusDevice
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
@@ -438,7 +439,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     wall0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl"):
+    for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl", "write-journal.json"):
         (out / stale).unlink(missing_ok=True)
     logfile = _log_to(out / "daemon.log.jsonl")
     n_cycles = cycles if cycles is not None else int(round(days * 96))
@@ -496,7 +497,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                       rules=rules, guard=guard_for(site, maps),
                       routes=routes_for([(plc_dev, plc.point_map), (inv_dev, inv.point_map)]),
                       audit=audit, envelope=flex,
-                      options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0))
+                      options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0),
+                      journal=FileWriteJournal(out / "write-journal.json"))
         last_hb: dict[str, int | None] = {"plc": None, "inv": None}
         step = {"i": 0}
         actions = {"kill_plc": plc.kill, "restart_plc": plc.restart,
@@ -615,6 +617,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
 
     from adapters.dso.files import FileChannel
     from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
+    from adapters.journal import FileWriteJournal
     from adapters.modbus.device import ModbusDevice
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
@@ -659,7 +662,9 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                   controller=mpc, rules=RuleBasedController(site), guard=guard_for(site, maps),
                   routes=routes_for(devices), audit=audit, envelope=flex,
                   options=CycleOptions(site_id=cfg.site_id, solve_deadline_s=cfg.solve_deadline_s,
-                                       dry_run=dry_run, cycle_id_suffix=suffix))
+                                       dry_run=dry_run, cycle_id_suffix=suffix),
+                  journal=(FileWriteJournal(cfg.write_journal)
+                           if cfg.write_journal is not None else None))
     return cycle, cfg
 
 

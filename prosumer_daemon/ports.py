@@ -109,6 +109,24 @@ class AuditStore(Protocol):
     def last(self, n: int = 1) -> list[AuditRecord]: ...
 
 
+class WriteJournal(Protocol):
+    """Write-ahead note of the write batch in progress, kept where a killed process leaves it.
+
+    ``begin`` before the first device is written, ``written`` after each device answered,
+    ``end`` once the cycle is recorded. ``interrupted`` returns what a previous process left
+    between ``begin`` and ``end`` (``cycle_id``, ``t0_utc``, ``devices``, ``written``, ``values``)
+    or None; an unreadable note is reported as interrupted too (with ``error``)."""
+
+    def begin(self, cycle_id: str, t0_utc: datetime, devices: Sequence[str],
+              values: Mapping[str, float | bool | int]) -> None: ...
+
+    def written(self, device: str) -> None: ...
+
+    def end(self) -> None: ...
+
+    def interrupted(self) -> dict | None: ...
+
+
 # --- DSO channel ------------------------------------------------------------------------------
 
 

@@ -20,6 +20,12 @@
 8. **record** — one ``AuditRecord`` (inputs summary, plan summary, envelope reference, setpoints,
    written and read-back values, SolveReport, fallback level, timings).
 
+With a ``WriteJournal`` the write phase notes the batch before the first device is written and
+each device that answered; the note is cleared once the cycle is recorded. A process killed in
+between leaves the note: the next process's first cycle records the interrupted cycle as
+``<cycle_id>-interrupted`` (which devices were written, which not confirmed, the values) and names
+it in its own record (``interrupted_cycle``); its own full batch then overwrites every device.
+
 The fallback ladder (``FallbackLadder``) logs a change of level once; lost / recovered signals,
 devices, envelope and audit store are logged once per transition too. Every phase logs
 ``event="phase"`` and the cycle ends with ``event="cycle"``, all with ``cycle_id``.
@@ -45,7 +51,14 @@ import structlog
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
 from prosumer_daemon.domain.signals import Forecasts, PlantState
-from prosumer_daemon.ports import AuditRecord, AuditStore, FieldDevice, Historian, PointStatus
+from prosumer_daemon.ports import (
+    AuditRecord,
+    AuditStore,
+    FieldDevice,
+    Historian,
+    PointStatus,
+    WriteJournal,
+)
 from prosumer_daemon.runtime.fallback import CycleHealth, FallbackLadder, Level, choose
 from prosumer_daemon.runtime.guard import Guard
 
@@ -121,6 +134,7 @@ class CycleResult:
     device_errors: dict[str, str] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     audit_ok: bool | None = None
+    interrupted: dict | None = None    # a batch a killed process left half applied (journal)
 
     @property
     def writes_ok(self) -> bool:
@@ -166,6 +180,7 @@ class CycleResult:
             "read_back_verified": dict(self.verified),
             "device_errors": dict(self.device_errors),
             "timings_s": dict(self.timings_s),
+            "interrupted_cycle": self.interrupted,
         }
 
 
@@ -225,7 +240,8 @@ class Cycle:
                  routes: Sequence[DeviceRoute], audit: AuditStore | None = None,
                  envelope: EnvelopeStage | None = None, ladder: FallbackLadder | None = None,
                  options: CycleOptions | None = None, logger=None,
-                 on_result: Callable[[CycleResult], None] | None = None):
+                 on_result: Callable[[CycleResult], None] | None = None,
+                 journal: WriteJournal | None = None):
         self.site = site
         self.historian, self.forecast_source = historian, forecasts
         self.controller, self.rules, self.guard = controller, rules, guard
@@ -242,6 +258,8 @@ class Cycle:
         self._signals = _Transitions(self.log)
         self._sources = _Transitions(self.log)
         self._pending_audit: deque[AuditRecord] = deque(maxlen=AUDIT_BACKLOG)
+        self.journal = journal
+        self._journal_checked = False
 
     # --- the signals the controller needs -------------------------------------------------
 
@@ -268,6 +286,9 @@ class Cycle:
         log = self.log.bind(cycle_id=res.cycle_id)
         self._signals._log = self._sources._log = log
         t_cycle = time.perf_counter()
+        if not opt.dry_run and self.journal is not None and not self._journal_checked:
+            self._journal_checked = True
+            self._recover_interrupted(res, log)
 
         async def timed(phase: str, fn, *args):
             t = time.perf_counter()
@@ -448,21 +469,26 @@ class Cycle:
         res.level, res.reason = decision.level.value, decision.reason
         if not decision.writes or not res.values:
             return
-        written_any = False
+        batch = []
         for r in self.routes:
             vals = {p: v for p, v in res.values.items() if p in r.points}
             if "heartbeat" in vals:
                 vals["heartbeat"] = int(vals["heartbeat"]) % r.heartbeat_mod
-            if not vals:
-                continue
-            name = r.device.name
+            if vals:
+                batch.append((r.device, vals))
+        self._journal_call("begin", res.cycle_id, res.t0_utc, [d.name for d, _ in batch],
+                           res.values)
+        written_any = False
+        for device, vals in batch:
+            name = device.name
             try:
-                wr = await r.device.write(vals)
+                wr = await device.write(vals)
             except Exception as err:
                 res.device_errors[name] = f"{type(err).__name__}: {err}"
                 self._sources.update(f"device:{name}", f"unreachable: write failed: {err}",
                                      "source")
                 continue
+            self._journal_call("written", name)
             written_any = True
             res.written[name] = {s.point: s for s in wr.statuses}
             res.verified[name] = bool(wr.verified)
@@ -485,10 +511,60 @@ class Cycle:
                 self._pending_audit.popleft()
             res.audit_ok = True
             self._sources.update("audit", None, "source")
+            self._journal_call("end")  # every batch so far is recorded
         except Exception as err:
             res.audit_ok = False
             self._sources.update("audit", f"{type(err).__name__}: {err}", "source",
                                  backlog=len(self._pending_audit))
+
+    # --- write journal ----------------------------------------------------------------------
+
+    def _journal_call(self, what: str, *args) -> None:
+        """A journal operation; a failing journal is reported once and never stops a write."""
+        if self.journal is None or self.options.dry_run:
+            return
+        try:
+            getattr(self.journal, what)(*args)
+            self._sources.update("journal", None, "source")
+        except Exception as err:
+            self._sources.update("journal", f"{type(err).__name__}: {err}", "source")
+
+    def _recover_interrupted(self, res: CycleResult, log) -> None:
+        """Record the batch a killed process left in the journal (see the module docstring)."""
+        try:
+            note = self.journal.interrupted()
+        except Exception as err:
+            note = {"error": f"{type(err).__name__}: {err}"}
+            self._sources.update("journal", note["error"], "source")
+        if note is None:
+            return
+        devices = [str(d) for d in note.get("devices", [])]
+        written = [str(d) for d in note.get("written", [])]
+        unconfirmed = [d for d in devices if d not in written]
+        if "error" in note:
+            state = f"unknown ({note['error']})"
+        elif written and unconfirmed:
+            state = "half applied"
+        elif written:
+            state = "applied, not recorded"
+        else:
+            state = "possibly partly applied (no device confirmed)"
+        cid = str(note.get("cycle_id") or f"unknown-before-{res.cycle_id}")
+        try:
+            t0 = datetime.fromisoformat(str(note.get("t0_utc")).replace("Z", "+00:00"))
+            t0 = t0.astimezone(UTC) if t0.utcoffset() is not None else res.t0_utc
+        except ValueError:
+            t0 = res.t0_utc
+        reason = (f"process ended during the write phase: batch {state}; written {written}, "
+                  f"not confirmed {unconfirmed}")
+        res.interrupted = {"cycle_id": cid, "state": state, "devices_written": written,
+                           "devices_unconfirmed": unconfirmed}
+        self._pending_audit.appendleft(AuditRecord(f"{cid}-interrupted", t0, {
+            "cycle_id": f"{cid}-interrupted", "interrupted_cycle_id": cid, "t0_utc": _iso(t0),
+            "fallback_level": "interrupted", "setpoint_source": "", "reason": reason,
+            "detected_by": res.cycle_id, "journal": note}))
+        log.warning("write_batch_interrupted", interrupted_cycle_id=cid, state=state,
+                    devices_written=written, devices_unconfirmed=unconfirmed)
 
     async def close(self) -> None:
         for r in self.routes:

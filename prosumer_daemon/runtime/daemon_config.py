@@ -12,6 +12,10 @@ YAML (pydantic, unknown keys rejected); relative paths are resolved against the 
                                            # departure_utc[,trip_kwh]); without it the EV is
                                            # never planned as connected
     status_file: /run/prosumer-daemon/status.json
+    write_journal: /var/lib/prosumer-daemon/write-journal.json   # optional, recommended: notes
+                                           # each write batch so a batch a killed process left
+                                           # half applied is flagged after the restart; must be
+                                           # on persistent storage (/run is emptied on stop)
     site_id: building-1
     solve_deadline_s: 120
     grace_s: 180
@@ -40,6 +44,7 @@ class _Model(BaseModel):
     forecast_table: str
     dso_folder: str | None = None
     status_file: str | None = None
+    write_journal: str | None = None
     ev_schedule: str | None = None
     site_id: str = Field("site", min_length=1, max_length=64)
     solve_deadline_s: float = Field(120.0, gt=0, le=600)
@@ -59,6 +64,7 @@ class DaemonConfig:
     solve_deadline_s: float
     grace_s: float
     ev_schedule: Path | None = None
+    write_journal: Path | None = None
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -82,4 +88,4 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
 
     return DaemonConfig(path, p(m.site), p(m.historian), tuple(p(x) for x in m.points),
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,
-                        m.solve_deadline_s, m.grace_s, p(m.ev_schedule))
+                        m.solve_deadline_s, m.grace_s, p(m.ev_schedule), p(m.write_journal))

@@ -115,6 +115,7 @@ class Service:
             "site": "site.yaml", "historian": str(CONFIG / "historian.example.yaml"),
             "points": ["plc.yaml", "inv.yaml"], "forecast_table": "forecasts.csv",
             "dso_folder": "dso", "status_file": "status.json", "site_id": "test-site",
+            "write_journal": "state/write-journal.json",
             "solve_deadline_s": 20, "grace_s": 30}))
 
     def drain(self) -> list[str]:
@@ -187,6 +188,8 @@ def test_serve_runs_real_slots(tmp_path, monkeypatch, capfd):
         for device, points in p["written"].items():
             assert all(s["ok"] for s in points.values()), device
         assert p["envelope"]["envelope_id"]
+        assert p["interrupted_cycle"] is None
+    assert not (tmp_path / "state/write-journal.json").exists()  # every batch was recorded
     assert [p["guarded"]["heartbeat"] for p in payloads] == [1, 2, 3]
     assert hb == {"plc": [1, 2, 3], "inv": [1, 2, 3]}  # the devices saw the heartbeat move
     last = payloads[-1]["guarded"]

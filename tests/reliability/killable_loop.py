@@ -1,11 +1,12 @@
 """A short daemon-like loop for the SIGKILL test (run as a script, not collected by pytest).
 
 ``python killable_loop.py AUDIT_DB INDICES SLOW_INDEX``: runs the real Cycle (rule-based
-controller as the MPC, fake historian) with a SqlAuditStore on the SQLite file ``AUDIT_DB`` and
-two real devices: the PLC (SimOpcUaServer + OpcUaDevice) and the inverter (SimModbusServer +
-ModbusDevice), for the comma-separated cycle ``INDICES`` (t0 = T0 + index · 15 min). In cycle
-``SLOW_INDEX`` the inverter write waits 60 s after the PLC was written (prints ``HALF <id>``),
-so the parent can kill the process in the middle of a write batch.
+controller as the MPC, fake historian) with a SqlAuditStore on the SQLite file ``AUDIT_DB``, the
+write journal ``AUDIT_DB.journal.json`` and two real devices: the PLC (SimOpcUaServer +
+OpcUaDevice) and the inverter (SimModbusServer + ModbusDevice), for the comma-separated cycle
+``INDICES`` (t0 = T0 + index · 15 min). In cycle ``SLOW_INDEX`` the inverter write waits 60 s
+after the PLC was written (prints ``HALF <id>``), so the parent can kill the process in the
+middle of a write batch.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ async def main(db: str, indices: list[int], slow: int) -> None:
     from test_cycle import STEP, T0, FakeHistorian
 
     from adapters.historian_sql import SqlAuditStore
+    from adapters.journal import FileWriteJournal
     from adapters.modbus.device import ModbusDevice
     from adapters.opcua.device import OpcUaDevice
     from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
@@ -60,7 +62,8 @@ async def main(db: str, indices: list[int], slow: int) -> None:
                       controller=RuleBasedController(site), rules=RuleBasedController(site),
                       guard=Guard(limits_from_site(site, 10.0)), routes=routes,
                       audit=SqlAuditStore(sa.create_engine(f"sqlite:///{db}")),
-                      options=CycleOptions(site_id="k"))
+                      options=CycleOptions(site_id="k"),
+                      journal=FileWriteJournal(f"{db}.journal.json"))
         for k in indices:
             t0 = T0 + k * STEP
             inv.armed, inv.cycle_id = k == slow, cycle_id_for(t0, "k")

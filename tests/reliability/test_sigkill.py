@@ -32,6 +32,7 @@ def _rows(db):
 @pytest.fixture(scope="module")
 def killed_and_restarted(tmp_path_factory):
     db = tmp_path_factory.mktemp("sigkill") / "audit.sqlite"
+
     proc = _start(db, "0,1,2,3,4,5", slow=3)
     lines, deadline = [], time.monotonic() + 40
     try:
@@ -50,15 +51,16 @@ def killed_and_restarted(tmp_path_factory):
     completed = [w[1] for w in lines if w[0] == "DONE"]
     killed = lines[-1][1]
     before = _rows(db)
+    assert Path(f"{db}.journal.json").exists()  # the note the killed batch left
     # restart: the last completed cycle runs again (idempotent append), then time moves on
     out = subprocess.run([sys.executable, str(LOOP), str(db), "2,4,5", "-1"], timeout=40,
                          capture_output=True, text=True, cwd=HERE.parents[1])
     assert out.returncode == 0, out.stderr[-2000:]
-    return completed, killed, before, _rows(db)
+    return completed, killed, before, _rows(db), Path(f"{db}.journal.json")
 
 
 def test_no_duplicate_and_no_lost_audit_rows(killed_and_restarted):
-    completed, killed, before, after = killed_and_restarted
+    completed, killed, before, after, _ = killed_and_restarted
     assert completed == ["k-20211115T1200Z", "k-20211115T1215Z", "k-20211115T1230Z"]
     assert sorted(r[0] for r in before) == completed  # every completed cycle was recorded
     ids = [r[0] for r in after]
@@ -70,11 +72,23 @@ def test_no_duplicate_and_no_lost_audit_rows(killed_and_restarted):
     assert dict(after)["k-20211115T1230Z"] == first  # the first record is kept
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Nothing flags a half-applied write batch: the Cycle records nothing before writing (no "
-    "intent record) and a restarted daemon does not notice the interrupted cycle, so the PLC "
-    "holding setpoints of a cycle with no audit row goes unreported"))
 def test_half_applied_write_batch_is_flagged(killed_and_restarted):
-    _, killed, _, after = killed_and_restarted
-    assert any(killed in cid or killed in payload for cid, payload in after), (
-        killed, [json.loads(p).get("fallback_level") for _, p in after])
+    _, killed, before, after, _ = killed_and_restarted
+    rows = {cid: json.loads(p) for cid, p in after}
+    flag = rows[f"{killed}-interrupted"]  # recorded by the restarted process's first cycle
+    assert flag["fallback_level"] == "interrupted" and flag["interrupted_cycle_id"] == killed
+    assert "batch half applied" in flag["reason"], flag["reason"]
+    note = flag["journal"]
+    assert note["devices"] == ["plc1", "inverters"] and note["written"] == ["plc1"]
+    assert note["cycle_id"] == killed and note["t0_utc"] == "2021-11-15T12:45:00Z"
+    last_done = max(json.loads(p)["guarded"]["heartbeat"] for _, p in before)
+    assert note["values"]["heartbeat"] == last_done + 1  # the killed batch's own values
+    assert flag["detected_by"] == "k-20211115T1230Z"  # the restart's first cycle
+
+
+def test_journal_is_cleared_once_recorded(killed_and_restarted):
+    """After the restart every cycle is recorded: no note is left to flag at the next start."""
+    *_, after, journal = killed_and_restarted
+    assert not any(json.loads(p).get("interrupted_cycle") for cid, p in after
+                   if cid in ("k-20211115T1300Z", "k-20211115T1315Z"))
+    assert not journal.exists()
