@@ -2,7 +2,8 @@
 
 ``Cycle.run(t0_utc) -> CycleResult`` runs the phases in order, each timed:
 
-1. **read** — ``historian.latest`` for the signals the controller needs (one snapshot);
+1. **read** — ``historian.latest`` for the signals the controller needs (one snapshot), in a
+   worker thread with a deadline like the solve (a hung database degrades every signal);
 2. **estimate** — per-signal plausibility: a stale / missing / NaN / out-of-range value is
    replaced by the previous plan's prediction for ``t0`` (else the last good value, else a safe
    default) and the signal is marked *degraded*; the cycle never crashes on a bad signal;
@@ -106,6 +107,7 @@ class CycleOptions:
     site_id: str = "site"
     solve_deadline_s: float = 60.0
     envelope_deadline_s: float = 60.0
+    read_deadline_s: float = 30.0
     dry_run: bool = False
     cycle_id_suffix: str = ""
 
@@ -254,7 +256,7 @@ class Cycle:
         self.last_plan: Plan | None = None
         self.last_written: dict[str, Any] | None = None
         self.last_good: dict[str, float] = {}
-        self._busy: asyncio.Future | None = None
+        self._busy: dict[str, asyncio.Future] = {}  # worker thread per kind: solver, historian
         self._signals = _Transitions(self.log)
         self._sources = _Transitions(self.log)
         self._pending_audit: deque[AuditRecord] = deque(maxlen=AUDIT_BACKLOG)
@@ -343,11 +345,16 @@ class Cycle:
             self.on_result(res)
         return res
 
-    def _read(self, t0: datetime):
+    async def _read(self, t0: datetime):
         try:
-            samples = self.historian.latest(self.signals, t0)
+            samples = await self._in_thread("historian", self.options.read_deadline_s,
+                                            self.historian.latest, self.signals, t0)
             self._sources.update("historian", None, "source")
             return samples
+        except TimeoutError as err:
+            msg = str(err) or f"read deadline of {self.options.read_deadline_s:g} s passed"
+            self._sources.update("historian", f"timeout: {msg}", "source")
+            return {}
         except Exception as err:  # a historian port should not raise; degrade if it does
             self._sources.update("historian", f"error: {err}", "source")
             return {}
@@ -395,21 +402,23 @@ class Cycle:
         self._sources.update("forecasts", None, "source")
         return fc
 
-    async def _in_thread(self, deadline_s: float, fn, *args):
+    async def _in_thread(self, kind: str, deadline_s: float, fn, *args):
         """``fn(*args)`` in a worker thread, awaited at most ``deadline_s``; the thread of a
-        timed-out call is remembered so no second one starts while it runs."""
-        if self._busy is not None and not self._busy.done():
-            raise TimeoutError("an earlier solve is still running")
+        timed-out call is remembered so no second one of its ``kind`` starts while it runs."""
+        busy = self._busy.get(kind)
+        if busy is not None and not busy.done():
+            what = "solve" if kind == "solver" else f"{kind} call"
+            raise TimeoutError(f"an earlier {what} is still running")
         fut = asyncio.ensure_future(asyncio.to_thread(fn, *args))
         fut.add_done_callback(lambda f: f.cancelled() or f.exception())
-        self._busy = fut
+        self._busy[kind] = fut
         return await asyncio.wait_for(asyncio.shield(fut), deadline_s)
 
     async def _solve(self, res: CycleResult) -> tuple[bool, str]:
         if res.forecasts is None:
             return False, "no forecasts"
         try:
-            plan = await self._in_thread(self.options.solve_deadline_s,
+            plan = await self._in_thread("solver", self.options.solve_deadline_s,
                                          self.controller.make_step, res.state, res.forecasts)
         except TimeoutError as err:
             msg = str(err) or f"solve deadline of {self.options.solve_deadline_s:g} s passed"
@@ -427,8 +436,8 @@ class Cycle:
             return
         try:
             plan, ref = await self._in_thread(
-                self.options.envelope_deadline_s, self.envelope_stage, res.state, res.forecasts,
-                res.plan, res.t0_utc, not self.options.dry_run)
+                "solver", self.options.envelope_deadline_s, self.envelope_stage, res.state,
+                res.forecasts, res.plan, res.t0_utc, not self.options.dry_run)
         except Exception as err:
             self._sources.update("envelope", f"{type(err).__name__}: {err}", "source")
             return

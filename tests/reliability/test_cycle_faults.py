@@ -4,8 +4,11 @@ disk-full / read-only."""
 
 from __future__ import annotations
 
+import asyncio
 import sys
+import threading
 import time
+from dataclasses import replace
 from datetime import timedelta
 
 import pytest
@@ -127,9 +130,54 @@ def test_historian_unreadable_file_degrades(site, tmp_path):
 def test_slow_historian_delays_but_completes(site, tmp_path):
     cycle, *_ = make(site)
     cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite", delay_s=0.3)
-    res = run_cycle(cycle, T0)
+
+    async def go():  # the read runs in a worker thread: the event loop keeps ticking
+        ticks = 0
+
+        async def tick():
+            nonlocal ticks
+            while True:
+                await asyncio.sleep(0.02)
+                ticks += 1
+
+        ticker = asyncio.ensure_future(tick())
+        try:
+            return await cycle.run(T0), ticks
+        finally:
+            ticker.cancel()
+
+    res, ticks = asyncio.run(go())
     assert not res.degraded and res.level == "mpc" and res.writes_ok
-    assert res.timings_s["read"] >= 0.3  # note: no read deadline, the read blocks the loop
+    assert res.timings_s["read"] >= 0.3 and ticks >= 10
+
+
+def test_hung_historian_hits_the_read_deadline_and_never_stacks(site, tmp_path):
+    cycle, *_ = make(site)
+    cycle.options = replace(cycle.options, read_deadline_s=0.3)
+    cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite")
+    hung = threading.Event()  # set: the database answers again
+    sa.event.listen(cycle.historian.engine, "before_cursor_execute", lambda *a: hung.wait(10))
+    calls, latest = [], cycle.historian.latest
+    cycle.historian.latest = lambda signals, t0: calls.append(t0) or latest(signals, t0)
+
+    async def three():  # one event loop, as in the daemon
+        a = await cycle.run(T0)
+        b = await cycle.run(T0 + STEP)  # the first read's thread still hangs: no second one
+        hung.set()
+        await asyncio.sleep(0.3)  # the hung read finishes
+        c = await cycle.run(T0)  # the historian's rows are fresh for T0 only
+        return a, b, c
+
+    with capture_logs() as logs:
+        a, b, c = asyncio.run(three())
+    for res in (a, b):  # every signal degraded, the cycle still decides and writes
+        assert set(res.degraded) == set(cycle.signals) and res.writes_ok
+        assert res.timings_s["read"] < 0.45
+    assert c.degraded == {} and c.level == "mpc"
+    ev = [e for e in logs if e.get("source") == "historian"]
+    assert [e["event"] for e in ev] == ["source_lost", "source_recovered"]  # b: same kind
+    assert "read deadline of 0.3 s passed" in ev[0]["problem"]
+    assert calls == [T0, T0]  # b started no second read while the first hung
 
 
 # --- solver -------------------------------------------------------------------------------
