@@ -111,36 +111,19 @@ class FaultProxy(FreezableProxy):
         await super().stop()
         self._clients.clear()
 
-    async def _handle(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter):
+    def _admit(self, c_writer: asyncio.StreamWriter) -> bool:
         self.connections += 1
-        if self.mode in ("reset", "refuse") or len(self._clients) >= self.max_connections:
-            _rst(c_writer)
-            return
-        self._clients[c_writer] = None
-        self._writers.add(c_writer)
-        try:
-            u_reader, u_writer = await asyncio.open_connection(self.host, self.upstream_port)
-        except OSError:
-            _rst(c_writer)
-            self._writers.discard(c_writer)
-            self._clients.pop(c_writer, None)
-            return
+        return self.mode not in ("reset", "refuse") and len(self._clients) < self.max_connections
+
+    def _drop(self, writer: asyncio.StreamWriter) -> None:
+        _rst(writer)
+
+    def _opened(self, c_writer: asyncio.StreamWriter,
+                u_writer: asyncio.StreamWriter | None) -> None:
         self._clients[c_writer] = u_writer
-        self._writers.add(u_writer)
-        pumps = [asyncio.ensure_future(self._pump(c_reader, u_writer)),
-                 asyncio.ensure_future(self._pump(u_reader, c_writer))]
-        self._tasks.update(pumps)
-        try:
-            await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
-        finally:
-            for t in pumps:
-                t.cancel()
-            for w in (c_writer, u_writer):
-                with contextlib.suppress(Exception):
-                    w.close()
-                self._writers.discard(w)
-            self._tasks.difference_update(pumps)
-            self._clients.pop(c_writer, None)
+
+    def _closed(self, c_writer: asyncio.StreamWriter) -> None:
+        self._clients.pop(c_writer, None)
 
     async def _pump(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         queue: asyncio.Queue = asyncio.Queue(self.max_chunks)

@@ -54,26 +54,51 @@ class FreezableProxy:
         await asyncio.gather(*self._tasks, return_exceptions=True)
         self._writers.clear()
 
+    # hooks for subclasses (FaultProxy): admission, how to drop a socket, connection bookkeeping
+
+    def _admit(self, c_writer: asyncio.StreamWriter) -> bool:
+        return True
+
+    def _drop(self, writer: asyncio.StreamWriter) -> None:
+        with contextlib.suppress(Exception):
+            writer.transport.abort()
+
+    def _opened(self, c_writer: asyncio.StreamWriter,
+                u_writer: asyncio.StreamWriter | None) -> None:
+        pass
+
+    def _closed(self, c_writer: asyncio.StreamWriter) -> None:
+        pass
+
     async def _handle(self, c_reader: asyncio.StreamReader, c_writer: asyncio.StreamWriter):
+        if not self._admit(c_writer):
+            self._drop(c_writer)
+            return
         self._writers.add(c_writer)
+        self._opened(c_writer, None)
         try:
             u_reader, u_writer = await asyncio.open_connection(self.host, self.upstream_port)
         except OSError:
-            c_writer.transport.abort()
+            self._drop(c_writer)
             self._writers.discard(c_writer)
+            self._closed(c_writer)
             return
         self._writers.add(u_writer)
+        self._opened(c_writer, u_writer)
         pumps = [asyncio.ensure_future(self._pump(c_reader, u_writer)),
                  asyncio.ensure_future(self._pump(u_reader, c_writer))]
         self._tasks.update(pumps)
-        await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
-        for t in pumps:
-            t.cancel()
-        for w in (c_writer, u_writer):
-            with contextlib.suppress(Exception):
-                w.close()
-            self._writers.discard(w)
-        self._tasks.difference_update(pumps)
+        try:
+            await asyncio.wait(pumps, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for t in pumps:
+                t.cancel()
+            for w in (c_writer, u_writer):
+                with contextlib.suppress(Exception):
+                    w.close()
+                self._writers.discard(w)
+            self._tasks.difference_update(pumps)
+            self._closed(c_writer)
 
     async def _pump(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         with contextlib.suppress(ConnectionError, asyncio.CancelledError, OSError):
