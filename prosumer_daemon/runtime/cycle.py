@@ -6,7 +6,10 @@
    worker thread with a deadline like the solve (a hung database degrades every signal);
 2. **estimate** — per-signal plausibility: a stale / missing / NaN / out-of-range value is
    replaced by the previous plan's prediction for ``t0`` (else the last good value, else a safe
-   default) and the signal is marked *degraded*; the cycle never crashes on a bad signal;
+   default) and the signal is marked *degraded*; the cycle never crashes on a bad signal. When
+   *every* signal is degraded and none was measured within ``max_blind_s`` the state is unknown:
+   neither the MPC nor the rules run on it (the previous plan's step while valid, else release).
+   A previous plan is followed only while it is at most ``previous_plan_max_age_s`` old;
 3. **forecast** — the ``ForecastSource`` (a callable ``t0 -> Forecasts``);
 4. **solve** — ``controller.make_step`` in a worker thread with a deadline
    (``asyncio.to_thread`` + ``asyncio.wait_for``), so the event loop (OPC UA / Modbus sessions,
@@ -108,6 +111,8 @@ class CycleOptions:
     solve_deadline_s: float = 60.0
     envelope_deadline_s: float = 60.0
     read_deadline_s: float = 30.0
+    max_blind_s: float = 7200.0   # every signal unmeasured this long: no MPC, no rules
+    previous_plan_max_age_s: float = 7200.0  # an older plan is not followed open loop
     dry_run: bool = False
     cycle_id_suffix: str = ""
 
@@ -262,6 +267,7 @@ class Cycle:
         self._pending_audit: deque[AuditRecord] = deque(maxlen=AUDIT_BACKLOG)
         self.journal = journal
         self._journal_checked = False
+        self._measured_utc: dict[str, datetime] = {}  # last cycle each signal was measured
 
     # --- the signals the controller needs -------------------------------------------------
 
@@ -306,11 +312,17 @@ class Cycle:
         samples = await timed("read", self._read, t0)
         res.state = await timed("estimate", self._estimate, t0, samples, res)
         res.forecasts = await timed("forecast", self._forecast, t0)
-        mpc_ok, detail = await timed("solve", self._solve, res)
-        prev_sp = (None if mpc_ok or self.last_plan is None
+        blind = self._blind(t0, res)
+        if blind:  # planning on invented state would be fiction: previous plan or release
+            mpc_ok, detail = False, blind
+            res.timings_s["solve"] = 0.0
+        else:
+            mpc_ok, detail = await timed("solve", self._solve, res)
+        prev_sp = (None if mpc_ok or self.last_plan is None or t0 - self.last_plan.t0_utc
+                   > timedelta(seconds=opt.previous_plan_max_age_s)
                    else self._previous_step(self.last_plan, t0))
         rules_plan = None
-        if not mpc_ok and prev_sp is None and res.forecasts is not None:
+        if not mpc_ok and prev_sp is None and res.forecasts is not None and not blind:
             try:
                 rules_plan = self.rules.make_step(res.state, res.forecasts)
             except Exception as err:  # the ladder goes on to release
@@ -373,6 +385,7 @@ class Cycle:
                 problem, v = f"implausible: {v:g} outside [{lo_hi[0]:g}, {lo_hi[1]:g}]", None
             if v is not None:
                 self.last_good[sig] = v
+                self._measured_utc[sig] = t0
                 values[sig] = v
                 self._signals.update(sig, None, "signal")
                 continue
@@ -392,6 +405,18 @@ class Cycle:
             t_room_c={r: values[f"t_room_c.{r}"] for r in self.site.room_names},
             t_dhw_c=values["t_dhw_c"], soc_bat_pct=values["soc_bat_pct"],
             soc_ev_pct=values["soc_ev_pct"], ev_connected=values["ev_connected"] >= 0.5)
+
+    def _blind(self, t0: datetime, res: CycleResult) -> str:
+        """Why the plant state is unknown (empty when it is known): every signal is degraded
+        and none was measured within ``max_blind_s`` (a first cycle with the historian down, or
+        one that has been down for hours: the previous plans' predictions have drifted)."""
+        if len(res.degraded) < len(self.signals):
+            return ""
+        limit = timedelta(seconds=self.options.max_blind_s)
+        if any(t0 - t <= limit for t in self._measured_utc.values()):
+            return ""
+        return (f"no plant state: no signal measured within {self.options.max_blind_s / 3600:g} h"
+                if self._measured_utc else "no plant state: no signal measured yet")
 
     def _forecast(self, t0: datetime) -> Forecasts | None:
         try:

@@ -114,6 +114,25 @@ def test_historian_down_degrades_every_signal_never_crashes(site, tmp_path):
                if sig != "ev_connected")
     assert res.level == res2.level == "mpc" and res.writes_ok  # degraded, not crashed
     assert len(_events(logs, "signal_lost")) == len(cycle.signals)  # once per signal
+    # down for longer than max_blind_s (2 h): the state is unknown, no MPC and no rules on it
+    with capture_logs() as logs:
+        later = [run_cycle(cycle, T0 + k * STEP) for k in range(3, 19)]
+    # blind from T0 + 2 h 15 min: the last plan (made at T0 + 2 h) while ≤ 2 h old, then release
+    assert [r.level for r in later] == ["mpc"] * 6 + ["previous_plan"] * 8 + ["release"] * 2
+    assert "no plant state: no signal measured within 2 h" in later[-1].reason
+    assert [(e["from_level"], e["to_level"]) for e in _events(logs, "fallback")] == [
+        ("mpc", "previous_plan"), ("previous_plan", "release")]
+    cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite")
+    assert run_cycle(cycle, T0).level == "mpc"  # measured again: planning resumes
+
+
+def test_first_cycle_without_any_measurement_releases(site):
+    cycle, _, plc, inv, audit, _ = make(site)
+    cycle.historian = _broken_historian(site)
+    res = run_cycle(cycle, T0)
+    assert res.level == "release" and "no plant state: no signal measured yet" in res.reason
+    assert plc.writes == inv.writes == 0 and res.plan is None
+    assert audit.records[0].payload["fallback_level"] == "release"
 
 
 def test_historian_unreadable_file_degrades(site, tmp_path):
@@ -155,29 +174,32 @@ def test_hung_historian_hits_the_read_deadline_and_never_stacks(site, tmp_path):
     cycle, *_ = make(site)
     cycle.options = replace(cycle.options, read_deadline_s=0.3)
     cycle.historian = _sqlite_historian(site, tmp_path / "h.sqlite")
-    hung = threading.Event()  # set: the database answers again
-    sa.event.listen(cycle.historian.engine, "before_cursor_execute", lambda *a: hung.wait(10))
+    answers = threading.Event()  # cleared: every query hangs
+    answers.set()
+    sa.event.listen(cycle.historian.engine, "before_cursor_execute", lambda *a: answers.wait(10))
     calls, latest = [], cycle.historian.latest
     cycle.historian.latest = lambda signals, t0: calls.append(t0) or latest(signals, t0)
 
-    async def three():  # one event loop, as in the daemon
+    async def four():  # one event loop, as in the daemon
         a = await cycle.run(T0)
-        b = await cycle.run(T0 + STEP)  # the first read's thread still hangs: no second one
-        hung.set()
+        answers.clear()
+        b = await cycle.run(T0 + STEP)
+        c = await cycle.run(T0 + 2 * STEP)  # b's read still hangs: no second one
+        answers.set()
         await asyncio.sleep(0.3)  # the hung read finishes
-        c = await cycle.run(T0)  # the historian's rows are fresh for T0 only
-        return a, b, c
+        d = await cycle.run(T0)  # the historian's rows are fresh for T0 only
+        return a, b, c, d
 
     with capture_logs() as logs:
-        a, b, c = asyncio.run(three())
-    for res in (a, b):  # every signal degraded, the cycle still decides and writes
+        a, b, c, d = asyncio.run(four())
+    assert a.degraded == {} == d.degraded and a.level == d.level == "mpc"
+    for res in (b, c):  # every signal degraded, the cycle still decides and writes
         assert set(res.degraded) == set(cycle.signals) and res.writes_ok
-        assert res.timings_s["read"] < 0.45
-    assert c.degraded == {} and c.level == "mpc"
+        assert res.timings_s["read"] < 0.45 and res.level == "mpc"
     ev = [e for e in logs if e.get("source") == "historian"]
-    assert [e["event"] for e in ev] == ["source_lost", "source_recovered"]  # b: same kind
+    assert [e["event"] for e in ev] == ["source_lost", "source_recovered"]  # c: same kind
     assert "read deadline of 0.3 s passed" in ev[0]["problem"]
-    assert calls == [T0, T0]  # b started no second read while the first hung
+    assert calls == [T0, T0 + STEP, T0]  # c started no second read while b's hung
 
 
 # --- solver -------------------------------------------------------------------------------

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -213,6 +214,9 @@ def test_solver_failure_previous_plan_then_rules(site):
     far = T0 + timedelta(days=2)  # outside the previous plan
     res = run(cycle, far)
     assert res.level == "rules" and res.source == "rules"
+    assert run(cycle, T0 + 2 * STEP).level == "previous_plan"  # the T0 plan covers it …
+    cycle.options = replace(cycle.options, previous_plan_max_age_s=900)
+    assert run(cycle, T0 + 2 * STEP).level == "rules"  # … but is older than allowed
 
 
 def test_solve_deadline_falls_back_without_blocking(site):
