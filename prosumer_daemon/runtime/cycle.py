@@ -22,7 +22,8 @@
    device), per-point status and read-back verification; if a device cannot be reached the
    ladder goes to ``release`` and nothing is written (the PLCs' watchdogs take over);
 8. **record** — one ``AuditRecord`` (inputs summary, plan summary, envelope reference, setpoints,
-   written and read-back values, SolveReport, fallback level, timings).
+   written and read-back values, SolveReport, fallback level, timings), stored in a worker
+   thread with a deadline; records the store refuses wait in an ordered backlog.
 
 With a ``WriteJournal`` the write phase notes the batch before the first device is written and
 each device that answered; the note is cleared once the cycle is recorded. A process killed in
@@ -111,6 +112,7 @@ class CycleOptions:
     solve_deadline_s: float = 60.0
     envelope_deadline_s: float = 60.0
     read_deadline_s: float = 30.0
+    audit_deadline_s: float = 30.0
     max_blind_s: float = 7200.0   # every signal unmeasured this long: no MPC, no rules
     previous_plan_max_age_s: float = 7200.0  # an older plan is not followed open loop
     dry_run: bool = False
@@ -533,23 +535,32 @@ class Cycle:
         if written_any:
             self.last_written = dict(res.values)
 
-    def _record(self, res: CycleResult) -> None:
+    async def _record(self, res: CycleResult) -> None:
         if self.options.dry_run or self.audit is None:
             return
         # records that could not be stored (disk full, read-only, down) wait here, in order, and
         # go first once the store takes writes again (the store is idempotent on cycle_id)
         self._pending_audit.append(AuditRecord(res.cycle_id, res.t0_utc, res.payload()))
         try:
-            while self._pending_audit:
-                self.audit.append(self._pending_audit[0])
-                self._pending_audit.popleft()
+            await self._in_thread("audit", self.options.audit_deadline_s, self._flush_audit)
             res.audit_ok = True
             self._sources.update("audit", None, "source")
             self._journal_call("end")  # every batch so far is recorded
+        except TimeoutError as err:
+            res.audit_ok = False
+            msg = str(err) or f"audit deadline of {self.options.audit_deadline_s:g} s passed"
+            self._sources.update("audit", f"timeout: {msg}", "source",
+                                 backlog=len(self._pending_audit))
         except Exception as err:
             res.audit_ok = False
             self._sources.update("audit", f"{type(err).__name__}: {err}", "source",
                                  backlog=len(self._pending_audit))
+
+    def _flush_audit(self) -> None:
+        """Append the backlog in order (worker thread; deque ends are thread-safe)."""
+        while self._pending_audit:
+            self.audit.append(self._pending_audit[0])
+            self._pending_audit.popleft()
 
     # --- write journal ----------------------------------------------------------------------
 

@@ -289,3 +289,31 @@ def test_audit_record_kept_for_retry(site, tmp_path):
     run_cycle(cycle, T0 + 3 * STEP)
     ids = [r.cycle_id for r in cycle.audit.store.page()]
     assert failed.cycle_id in ids
+
+
+def test_hung_audit_store_hits_the_deadline_and_keeps_the_records(site, tmp_path):
+    cycle, _, _ = _flaky(site, tmp_path)
+    cycle.options = replace(cycle.options, audit_deadline_s=0.3)
+    answers = threading.Event()
+    answers.set()
+    sa.event.listen(cycle.audit.store.engine, "before_cursor_execute",
+                    lambda *a: answers.wait(10))
+
+    async def go():  # one event loop, as in the daemon
+        ok = await cycle.run(T0)
+        answers.clear()
+        hung = [await cycle.run(T0 + k * STEP) for k in (1, 2)]
+        answers.set()
+        await asyncio.sleep(0.3)
+        last = await cycle.run(T0 + 3 * STEP)
+        return ok, hung, last
+
+    with capture_logs() as logs:
+        ok, hung, last = asyncio.run(go())
+    assert ok.audit_ok and last.audit_ok
+    for res in hung:  # bounded, decided and written all the same
+        assert res.audit_ok is False and res.writes_ok and res.timings_s["record"] < 0.45
+    lost = [e for e in logs if e["event"] == "source_lost" and e["source"] == "audit"]
+    assert "audit deadline of 0.3 s passed" in lost[0]["problem"]
+    ids = [r.cycle_id for r in cycle.audit.store.page()]
+    assert sorted(ids) == sorted({ok.cycle_id, *(r.cycle_id for r in hung), last.cycle_id})
