@@ -1,19 +1,19 @@
 """``FileWriteJournal``: the WriteJournal port as one small JSON file (a write-ahead note).
 
 Touches one file (e.g. ``/var/lib/prosumer-daemon/write-journal.json``, on persistent storage:
-``/run`` is emptied when the service stops) and a temporary sibling. Every update is written to
-the sibling, fsync'ed and renamed over the file, so a process killed at any instant leaves
-either the previous note or the new one, never a torn one. ``end`` removes the file.
+``/run`` is emptied when the service stops). Every update replaces the file atomically
+(``adapters.atomic``), so a process killed at any instant leaves either the previous note or the
+new one, never a torn one. ``end`` removes the file.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Mapping, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from adapters.atomic import atomic_write
 from prosumer_daemon.errors import StorageError
 
 
@@ -63,18 +63,8 @@ class FileWriteJournal:
         return note
 
     def _save(self) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "w", encoding="utf-8") as f:
-                json.dump(self._note, f, separators=(",", ":"))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-            dir_fd = os.open(self.path.parent, os.O_RDONLY)
-            try:
-                os.fsync(dir_fd)
-            finally:
-                os.close(dir_fd)
+            atomic_write(self.path, json.dumps(self._note, separators=(",", ":")).encode())
         except OSError as err:
             raise StorageError(f"{self.path}: cannot write the write journal: {err}") from err

@@ -28,51 +28,21 @@ handles it, so a crash in between leaves it archived but unanswered; the DSO re-
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
-import tempfile
 import threading
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
+from adapters.atomic import atomic_write, fsync_dir
 from prosumer_daemon.ports import Incoming
 
 MAX_BYTES = 1_000_000
 SETTLE_S = 0.2
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file, or the whole new one."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # pragma: no cover - e.g. platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
 
 
 def _safe(text: object) -> str:
@@ -129,7 +99,7 @@ class FileChannel:
                     os.replace(path, target)
                 except FileNotFoundError:
                     continue
-                _fsync_dir(self.archive)
+                fsync_dir(self.archive)
                 items.append(Incoming(
                     source=f"file:inbox/{path.name}", raw=raw, received_utc=now,
                     meta={"name": path.name, "archived": str(target), "size": len(raw)}))

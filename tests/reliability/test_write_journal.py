@@ -52,7 +52,7 @@ def test_torn_or_foreign_file_is_reported_not_raised(tmp_path):
     assert "no cycle_id" in j.interrupted()["error"]
     # a leftover temporary sibling from a kill during _save is ignored
     j.path.unlink()
-    (tmp_path / "journal.json.tmp").write_text("garbage")
+    (tmp_path / ".journal.json.k3x.tmp").write_text("garbage")
     assert j.interrupted() is None
 
 
