@@ -90,6 +90,13 @@ signals:
     max_age: 30min
     min: -20
     max: 0
+  p_grid_kw:                           # grid meter, import positive (DESIGN §3): settles DSO
+    table: meas                        # requests (the flexible power is p_grid − p_fix)
+    tag: GRID.P
+    unit: W
+    max_age: 30min
+    min: -60
+    max: 60
   p_fix_kw:
     table: meas
     tag: LOAD.P_fix

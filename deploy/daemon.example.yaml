@@ -15,6 +15,8 @@ status_file: /run/prosumer-daemon/status.json
 # write-ahead note of each write batch: a batch a killed daemon left half applied is recorded as
 # <cycle_id>-interrupted after the restart (persistent storage: /run is emptied on stop)
 write_journal: /var/lib/prosumer-daemon/write-journal.json
+# the DSO requests accepted and being settled, saved every cycle: a restart keeps them
+flex_state: /var/lib/prosumer-daemon/flex-state.json
 site_id: building-1
 solve_deadline_s: 120
 grace_s: 180

@@ -5,7 +5,8 @@ It wires configuration, data sources and controllers together for the CLI comman
 
 from __future__ import annotations
 
-from datetime import datetime
+import contextlib
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,7 @@ from prosumer_daemon.config import load_site_config
 from prosumer_daemon.control.baseline import RuleBasedController
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan
+from prosumer_daemon.errors import InputError
 from prosumer_daemon.optimization.mpc import MpcController
 from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
 
@@ -304,18 +306,92 @@ def routes_for(devices_and_maps) -> list:
 
 class FlexStage:
     """The envelope phase: FlexAgent (envelope + FlexService) and a FlexChannel; publishes the
-    envelope and answers the channel's requests (``adapters.dso.pump``)."""
+    envelope and answers the channel's requests (``adapters.dso.pump``).
+
+    With a ``historian`` the flexible power of the quarter hour before each cycle is metered
+    (mean ``p_grid_kw`` − mean ``p_fix_kw``, the paper's P) and recorded for the requests being
+    tracked or settled. With ``state_path`` the FlexService's requests and commitments are saved
+    after every cycle (``adapters.atomic``) and restored at start-up, so a restart keeps what was
+    accepted; an unreadable state file is set aside as ``<name>.bad-<UTC>`` with a logged error.
+    """
 
     def __init__(self, site: SiteParams, mpc: MpcController, channel=None, site_id: str = "site",
-                 latest_path: Path | None = None):
+                 latest_path: Path | None = None, historian=None,
+                 state_path: Path | None = None, logger=None):
+        import structlog
+
         from prosumer_daemon.simulation.flex_experiment import FlexAgent
 
         self.agent = FlexAgent(site, mpc, [], site_id=site_id)
         self.channel, self.latest_path = channel, latest_path
+        self.historian = historian
+        self.state_path = None if state_path is None else Path(state_path)
+        self.log = logger if logger is not None else structlog.get_logger("prosumer.flex")
+        self._save_failed = False
+        if self.state_path is not None:
+            self._restore()
+
+    def _restore(self) -> None:
+        import json
+        from datetime import UTC
+
+        path = self.state_path
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+            self.agent.service.restore(doc)
+        except FileNotFoundError:
+            return
+        except (OSError, ValueError, InputError) as err:
+            bad = path.with_name(f"{path.name}.bad-{datetime.now(UTC):%Y%m%dT%H%M%SZ}")
+            with contextlib.suppress(OSError):
+                path.replace(bad)
+            self.log.error("flex_state_unreadable", path=str(path), set_aside=str(bad),
+                           error=str(err)[:500])
+            return
+        svc = self.agent.service
+        self.agent.mpc.set_windows(self.agent._windows())
+        self.log.info("flex_state_restored", path=str(path), commitments=len(svc.commitments),
+                      windows=len(svc.windows()))
+
+    def _save(self, now) -> None:
+        import json
+
+        from adapters.atomic import atomic_write
+
+        self.agent.service.prune(now)
+        try:
+            self.state_path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(self.state_path, json.dumps(self.agent.service.snapshot()).encode())
+        except OSError as err:  # the plan stands; the next cycle saves again (logged once)
+            if not self._save_failed:
+                self.log.warning("flex_state_save_failed", path=str(self.state_path),
+                                 error=str(err)[:500])
+            self._save_failed = True
+            return
+        if self._save_failed:
+            self.log.info("flex_state_save_recovered", path=str(self.state_path))
+        self._save_failed = False
+
+    def _meter(self, t0_utc) -> None:
+        """Record the metered flexible power of [t0 − 15 min, t0) while a request needs it."""
+        svc = self.agent.service
+        if not any(c.state in ("SCHEDULED", "STARTED") or (
+                not c.reported and c.state != "REVOKED") for c in svc.commitments.values()):
+            return
+        start = t0_utc - timedelta(minutes=15)
+        grid = self.historian.history("p_grid_kw", start, t0_utc)
+        fix = self.historian.history("p_fix_kw", start, t0_utc)
+        if grid and fix:
+            p_flex = (sum(v for _, v in grid) / len(grid)) - (sum(v for _, v in fix) / len(fix))
+            svc.record(start, p_flex, t0_utc)
+        else:  # no meter reading: the interval is settled as MISSING
+            svc.tick(t0_utc)
 
     def __call__(self, state, forecasts, plan, t0_utc, publish: bool):
         from adapters.dso.pump import pump
 
+        if publish and self.historian is not None:
+            self._meter(t0_utc)
         plan = self.agent.after_plan(state, forecasts, plan)
         env = self.agent.service.latest
         msg = env.message.model_dump(mode="json")
@@ -328,6 +404,8 @@ class FlexStage:
             import json
 
             self.latest_path.write_text(json.dumps(msg, indent=1) + "\n")
+        if publish and self.state_path is not None:
+            self._save(t0_utc)
         return plan, {"envelope_id": str(env.id), "sequence": msg.get("sequence"),
                       "valid_from": msg.get("valid_from"), "valid_until": msg.get("valid_until"),
                       "upper_kwh_end": float(env.upper_kwh[-1]),
@@ -385,8 +463,10 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     ModbusDevice, SqlAuditStore, FileChannel, the Cycle; only the trigger is simulated. The
     controller's models are identified from ``history_days`` of twin history under the
     rule-based controller (as the virtual experiment does). ``faults`` (cycle index → action
-    ``kill_plc``, ``restart_plc``, ``freeze_inverter``, ``thaw_inverter``) injects server faults
-    before that cycle, for tests; a value may be a list of actions. The soak (``run_chaos``)
+    ``kill_plc``, ``restart_plc``, ``freeze_inverter``, ``thaw_inverter``, ``restart_daemon``: a
+    new daemon process — devices, guard, ladder, envelope stage from its state file) injects
+    faults before that cycle, for tests; a value may be a list of actions, and an action may be
+    a callable ``f(t0)`` (a test's own step). The soak (``run_chaos``)
     adds ``signal_<stale|missing|nan|out_of_range|flatline>:<signal>`` and ``signal_ok:<signal>``
     (historian rows of one signal), ``solver_fail`` / ``solver_timeout`` / ``solver_ok`` (the
     MPC's ``make_step`` raises SolverFailed / SolverTimeout), ``audit_fail`` / ``audit_ok`` (the
@@ -439,7 +519,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     wall0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl", "write-journal.json"):
+    for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl", "write-journal.json",
+                  "flex-state.json"):
         (out / stale).unlink(missing_ok=True)
     logfile = _log_to(out / "daemon.log.jsonl")
     n_cycles = cycles if cycles is not None else int(round(days * 96))
@@ -480,8 +561,6 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     builder = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=False)
     forecasts = HistorianForecasts(builder, historian)
     mpc = MpcController(site)
-    flex = FlexStage(site, mpc, FileChannel(out / "dso"), site_id="demo-site",
-                     latest_path=out / "envelope-latest.json")
     opc_map = _plain_opcua(load_point_map(_repo_file("config/points/plc-opcua.example.yaml")))
     mb_map = load_point_map(_repo_file("config/points/inverter-modbus.example.yaml"))
     rules = RuleBasedController(site)
@@ -490,19 +569,38 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     tracker = plant_link.DepartureTracker(site, builder.target)
     pv_max = mb_map.points["p_pv_limit_kw"].max
     async with SimOpcUaServer(opc_map) as plc, SimModbusServer(mb_map) as inv:
-        plc_dev = OpcUaDevice(plc.point_map)
-        inv_dev = ModbusDevice(inv.point_map.with_device(timeout_s=1.0))
         maps = [plc.point_map, inv.point_map]
-        cycle = Cycle(site, historian=historian, forecasts=forecasts, controller=mpc,
-                      rules=rules, guard=guard_for(site, maps),
-                      routes=routes_for([(plc_dev, plc.point_map), (inv_dev, inv.point_map)]),
-                      audit=audit, envelope=flex,
-                      options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0),
-                      journal=FileWriteJournal(out / "write-journal.json"))
+        daemon: dict = {"envelopes": 0}
+
+        def start_daemon() -> None:
+            """What a (re)started daemon process builds: devices, envelope stage (restoring the
+            DSO state file), guard, ladder and cycle; the plant, PLCs and databases stay."""
+            if "flex" in daemon:
+                daemon["envelopes"] += daemon["flex"].agent.envelopes
+            mpc.set_windows([])
+            daemon["flex"] = FlexStage(site, mpc, FileChannel(out / "dso"), site_id="demo-site",
+                                       latest_path=out / "envelope-latest.json",
+                                       historian=historian, state_path=out / "flex-state.json")
+            plc_dev = OpcUaDevice(plc.point_map)
+            inv_dev = ModbusDevice(inv.point_map.with_device(timeout_s=1.0))
+            daemon["cycle"] = Cycle(
+                site, historian=historian, forecasts=forecasts, controller=mpc, rules=rules,
+                guard=guard_for(site, maps),
+                routes=routes_for([(plc_dev, plc.point_map), (inv_dev, inv.point_map)]),
+                audit=audit, envelope=daemon["flex"],
+                options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0),
+                journal=FileWriteJournal(out / "write-journal.json"))
+
+        async def restart_daemon() -> None:
+            await daemon["cycle"].close()
+            start_daemon()
+
+        start_daemon()
         last_hb: dict[str, int | None] = {"plc": None, "inv": None}
         step = {"i": 0}
         actions = {"kill_plc": plc.kill, "restart_plc": plc.restart,
-                   "freeze_inverter": inv.freeze, "thaw_inverter": inv.thaw}
+                   "freeze_inverter": inv.freeze, "thaw_inverter": inv.thaw,
+                   "restart_daemon": restart_daemon}
         chaos = _ChaosHooks(mpc, audit, engine, mapping)
         if observe is not None:
             observe("limits", maps)
@@ -523,7 +621,6 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 p_bat_kw=fb.p_bat_kw if fb else 0.0, p_ev_kw=fb.p_ev_kw if fb else 0.0)
             rec = twin.step(cmd, 15)
             write_measurements(engine, mapping, plant_link.step_rows(t0, rec))
-            flex.agent.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
             tracker.observe(t0, meas.truth or meas, rec)
 
         async def one(t0):
@@ -532,7 +629,11 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             step["i"] += 1
             t0 = t0 + chaos.offset
             for a in [act] if isinstance(act, str) else (act or []):
-                if a in actions:
+                if callable(a):  # a test's own step, given the slot
+                    done = a(t0)
+                    if asyncio.iscoroutine(done):
+                        await done
+                elif a in actions:
                     done = actions[a]()
                     if asyncio.iscoroutine(done):
                         await done
@@ -548,7 +649,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"])))
             crash = None
             try:
-                res = await cycle.run(t0)
+                res = await daemon["cycle"].run(t0)
             except Exception as err:
                 if observe is None:
                     raise
@@ -577,7 +678,6 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 p_ev_kw=inv_cmd.p_ev_kw, p_pv_limit_kw=inv_cmd.p_pv_limit_kw)
             rec = twin.step(cmd, 15)
             write_measurements(engine, mapping, plant_link.step_rows(t0, rec))
-            flex.agent.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
             tracker.observe(t0, meas.truth or meas, rec)
             sp = plant_link.setpoints_from_command(cmd, t0)
             solve_s = res.report.wall_s if res.report is not None else float("nan")
@@ -592,13 +692,13 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
         try:
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
         finally:
-            await cycle.close()
+            await daemon["cycle"].close()
     df = _add_bands(pd.DataFrame(rows), site)
     k = kpis(df, rooms, STEP.total_seconds() / 3600, tracker.departures)
     k["wall_s"] = _time.perf_counter() - wall0
     k["ev_departure_details"] = [d.__dict__ for d in tracker.departures]
     k["audit_records"] = audit.count()
-    k["envelopes"] = flex.agent.envelopes
+    k["envelopes"] = daemon["envelopes"] + daemon["flex"].agent.envelopes
     (out / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
     df.to_csv(out / "timeseries.csv", index=False)
     _figures(df, rooms, out, f"demo: {start:%Y-%m-%d}, {n_cycles} cycles")
@@ -653,7 +753,8 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                for pm in maps]
     mpc = MpcController(site)
     channel = FileChannel(cfg.dso_folder) if cfg.dso_folder is not None else None
-    flex = FlexStage(site, mpc, channel, site_id=cfg.site_id)
+    flex = FlexStage(site, mpc, channel, site_id=cfg.site_id, historian=historian,
+                     state_path=cfg.flex_state)
     from prosumer_daemon.runtime.forecast_source import EvSchedule
 
     ev = EvSchedule(cfg.ev_schedule) if cfg.ev_schedule is not None else None

@@ -10,31 +10,46 @@ inside the tolerance on all / some intervals) or ABORTED (the building stopped t
 fallback) or REVOKED (by the DSO). After the window plus the rebound horizon a FlexDeliveryReport
 settles it per 15 min against the baseline committed at acceptance. A higher revision replaces an
 earlier one after passing the same checks; nothing accepted is dropped by a bad message.
+
+Persistence: :meth:`FlexService.snapshot` is a JSON-able document (version 1) of the answered
+requests, the commitments and the highest envelope sequence; :meth:`FlexService.restore` validates
+one through the message models and replaces the state, or raises InputError naming the entry and
+changes nothing. Envelopes and the outbox are not kept (the next cycle publishes a fresh envelope,
+numbered above the restored sequence). :meth:`FlexService.prune` drops settled commitments and old
+answers so the state stays bounded.
 """
 
 from __future__ import annotations
 
+import json
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
+from typing import Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, ValidationError
 
 from prosumer_daemon.domain.params import FlexParams
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.bands import band, duration_steps
 from prosumer_daemon.flex.envelope import RESOLUTION, Envelope
 from prosumer_daemon.flex.messages import (
+    MAX_STEPS,
+    ActivationState,
     FlexActivationStatus,
     FlexDeliveryReport,
     FlexRequest,
     FlexRequestResponse,
     FlexRequestRevocation,
+    UtcDatetime,
     parse_message,
 )
 
 TOL_KW = 1e-6  # slack on band edges for powers rounded in JSON
+SNAPSHOT_VERSION = 1
+FINISHED = ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED", "REVOKED")
 
 # verify(window_start, window_end, power_kw, tolerance_kw) -> None if the building can hold it,
 # else a human reason (LOCAL_CONSTRAINT)
@@ -80,18 +95,22 @@ class FlexService:
         self.responses: dict[tuple[uuid.UUID, int], tuple[FlexRequest, FlexRequestResponse]] = {}
         self.commitments: dict[uuid.UUID, Commitment] = {}
         self.outbox: list = []
+        self._sequence_floor = 0  # highest envelope sequence published or restored
 
     # --- envelopes -----------------------------------------------------------------------------
     def publish(self, env: Envelope) -> None:
         self.envelopes.append(env)
         del self.envelopes[: -self.keep]
+        self._sequence_floor = max(self._sequence_floor, env.message.sequence)
 
     @property
     def latest(self) -> Envelope | None:
         return self.envelopes[-1] if self.envelopes else None
 
     def next_sequence(self) -> int:
-        return (self.latest.message.sequence + 1) if self.latest else 1
+        """Above every sequence published so far, including those before a restore."""
+        latest = self.latest.message.sequence if self.latest else 0
+        return max(latest, self._sequence_floor) + 1
 
     # --- requests --------------------------------------------------------------------------------
     def _reply(self, req: FlexRequest, now: datetime, result: str, code: str | None = None,
@@ -138,7 +157,8 @@ class FlexService:
     def request(self, req: FlexRequest, now: datetime) -> FlexRequestResponse:
         if req.site_id != self.site_id:
             return self._reply(req, now, "REJECTED", "WRONG_SITE",
-                               f"request for site {req.site_id!r}; this is {self.site_id!r}")
+                               f"request for site {req.site_id!r}; this is {self.site_id!r}",
+                               store=(req.request_id, req.revision) not in self.responses)
         known = self.responses.get((req.request_id, req.revision))
         if known is not None:
             prev, resp = known
@@ -304,6 +324,178 @@ class FlexService:
     def drain(self) -> list:
         out, self.outbox = self.outbox, []
         return out
+
+    # --- persistence -----------------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        """The state a restarted daemon needs, as plain JSON data (times ISO 8601 UTC, ``Z``):
+        every stored answer (request + response), every commitment and the highest envelope
+        sequence published. Envelopes and the outbox are not included."""
+        return {
+            "version": SNAPSHOT_VERSION,
+            "site_id": self.site_id,
+            "sequence": self.next_sequence() - 1,
+            "responses": [{"request": req.model_dump(mode="json"),
+                           "response": resp.model_dump(mode="json")}
+                          for req, resp in self.responses.values()],
+            "commitments": [{
+                "request": c.request.model_dump(mode="json"),
+                "tolerance_kw": float(c.tolerance_kw),
+                "baseline_kw": [float(v) for v in c.baseline_kw],
+                "envelope_id": str(c.envelope_id),
+                "state": str(c.state),
+                "measured": [[_iso(t), float(v)] for t, v in sorted(c.measured.items())],
+                "reported": bool(c.reported),
+                "abort_reason": c.abort_reason,
+            } for c in self.commitments.values()],
+        }
+
+    def restore(self, doc: dict) -> None:
+        """Replace the answers and commitments by those of a :meth:`snapshot` document.
+
+        Everything is validated (strictly, through the message models) before anything changes;
+        a problem raises InputError naming the entry and field, e.g.
+        ``commitments[0].baseline_kw[2]: Input should be a valid number``. The envelope sequence
+        only moves up: :meth:`next_sequence` continues above the document's ``sequence``."""
+        responses, commitments, sequence = self._parse_snapshot(doc)
+        self.responses, self.commitments = responses, commitments
+        self._sequence_floor = max(self._sequence_floor, sequence)
+
+    def _parse_snapshot(self, doc: Any) -> tuple[dict, dict, int]:
+        if not isinstance(doc, dict):
+            raise InputError(f"snapshot must be a JSON object, got {type(doc).__name__}")
+        for key in ("version", "site_id"):
+            if key not in doc:
+                raise InputError(f"{key}: Field required (the snapshot has no {key!r})")
+        version = doc["version"]
+        if type(version) is not int or version != SNAPSHOT_VERSION:
+            raise InputError(f"version: snapshot version {version!r} is not supported "
+                             f"(expected {SNAPSHOT_VERSION})")
+        if doc["site_id"] != self.site_id:
+            raise InputError(f"site_id: snapshot is for site {doc['site_id']!r}; this is "
+                             f"{self.site_id!r}")
+        try:
+            text = json.dumps(doc)
+        except (TypeError, ValueError, RecursionError) as err:
+            raise InputError(f"snapshot is not JSON data: {err}") from err
+        try:
+            snap = _Snapshot.model_validate_json(text, strict=True)
+        except ValidationError as err:
+            raise InputError(_describe(err)) from err
+
+        responses: dict[tuple[uuid.UUID, int], tuple[FlexRequest, FlexRequestResponse]] = {}
+        for k, entry in enumerate(snap.responses):
+            where, req, resp = f"responses[{k}]", entry.request, entry.response
+            if (resp.request_id, resp.revision) != (req.request_id, req.revision):
+                raise InputError(f"{where}.response: answers {resp.request_id} revision "
+                                 f"{resp.revision}, not the request's {req.request_id} revision "
+                                 f"{req.revision}")
+            if resp.site_id != self.site_id:
+                raise InputError(f"{where}.response.site_id: {resp.site_id!r} is not "
+                                 f"{self.site_id!r}")
+            key = (req.request_id, req.revision)
+            if key in responses:
+                raise InputError(f"{where}: request {key[0]} revision {key[1]} appears twice")
+            responses[key] = (req, resp)
+
+        commitments: dict[uuid.UUID, Commitment] = {}
+        for k, entry in enumerate(snap.commitments):
+            where, req = f"commitments[{k}]", entry.request
+            if req.site_id != self.site_id:
+                raise InputError(f"{where}.request.site_id: {req.site_id!r} is not "
+                                 f"{self.site_id!r}")
+            if req.request_id in commitments:
+                raise InputError(f"{where}: request {req.request_id} appears twice")
+            known = responses.get((req.request_id, req.revision))
+            if known is None or known[1].result != "ACCEPTED" or not _same(known[0], req):
+                raise InputError(f"{where}.request: no ACCEPTED answer to request "
+                                 f"{req.request_id} revision {req.revision} in responses")
+            n_win = int(round((req.window_end - req.window_start) / RESOLUTION))
+            if len(entry.baseline_kw) < n_win:
+                raise InputError(f"{where}.baseline_kw: {len(entry.baseline_kw)} values do not "
+                                 f"cover the window of {n_win} quarter hours")
+            measured: dict[datetime, float] = {}
+            for m, (t, v) in enumerate(entry.measured):
+                if t in measured:
+                    raise InputError(f"{where}.measured[{m}]: {_iso(t)} appears twice")
+                measured[t] = float(v)
+            commitments[req.request_id] = Commitment(
+                request=req, tolerance_kw=float(entry.tolerance_kw),
+                baseline_kw=np.array(entry.baseline_kw, dtype=float),
+                envelope_id=entry.envelope_id, state=entry.state.value, measured=measured,
+                reported=entry.reported, abort_reason=entry.abort_reason)
+        return responses, commitments, snap.sequence
+
+    def prune(self, now: datetime, keep_days: float = 7.0) -> int:
+        """Forget what can no longer matter; returns the number of entries removed.
+
+        A commitment goes once it is finished (SUCCEEDED, PARTIALLY_SUCCEEDED, ABORTED or
+        REVOKED), reported if it needed a report (REVOKED needs none) and its window plus the
+        rebound horizon ended more than ``keep_days`` before ``now``. An answer goes when its
+        request's window ended (accepted) or it was sent (rejected) more than ``keep_days``
+        before ``now``, unless its request id still has a commitment (so repeats stay
+        idempotent and older revisions stay refused while the commitment lives)."""
+        cutoff = now - timedelta(days=keep_days)
+        rebound = timedelta(hours=self.flex.rebound_horizon_h)
+        gone = [rid for rid, c in self.commitments.items()
+                if c.state in FINISHED and (c.reported or c.state == "REVOKED")
+                and c.end + rebound < cutoff]
+        for rid in gone:
+            del self.commitments[rid]
+        old = [key for key, (req, resp) in self.responses.items()
+               if key[0] not in self.commitments
+               and (req.window_end if resp.result == "ACCEPTED" else resp.sent_at) < cutoff]
+        for key in old:
+            del self.responses[key]
+        return len(gone) + len(old)
+
+
+class _Doc(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class _AnswerDoc(_Doc):
+    request: FlexRequest
+    response: FlexRequestResponse
+
+
+class _CommitmentDoc(_Doc):
+    request: FlexRequest
+    tolerance_kw: float = Field(ge=0)
+    baseline_kw: list[float] = Field(min_length=1, max_length=MAX_STEPS)
+    envelope_id: uuid.UUID
+    state: ActivationState
+    measured: list[tuple[UtcDatetime, float]]
+    reported: bool
+    abort_reason: str
+
+
+class _Snapshot(_Doc):
+    """The snapshot document; every field is required."""
+
+    version: Literal[1]
+    site_id: str
+    sequence: NonNegativeInt
+    responses: list[_AnswerDoc]
+    commitments: list[_CommitmentDoc]
+
+
+def _describe(err: ValidationError, limit: int = 5) -> str:
+    """``commitments[0].baseline_kw[2]: message (got value)`` per problem."""
+    problems = err.errors(include_url=False)
+    lines = []
+    for e in problems[:limit]:
+        loc = "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in e["loc"]).lstrip(".")
+        got = repr(e.get("input"))
+        got = "" if e["type"] == "missing" else (
+            f" (got {got})" if len(got) <= 80 else f" (got {got[:79]}…)")
+        lines.append(f"{loc or 'snapshot'}: {e['msg']}{got}")
+    if len(problems) > limit:
+        lines.append(f"… and {len(problems) - limit} more")
+    return "; ".join(lines)
+
+
+def _iso(t: datetime) -> str:
+    return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
 def _off_grid(t: datetime) -> bool:

@@ -16,6 +16,8 @@ YAML (pydantic, unknown keys rejected); relative paths are resolved against the 
                                            # each write batch so a batch a killed process left
                                            # half applied is flagged after the restart; must be
                                            # on persistent storage (/run is emptied on stop)
+    flex_state: /var/lib/prosumer-daemon/flex-state.json   # optional, recommended with a DSO
+                                           # channel: accepted requests survive a restart
     site_id: building-1
     solve_deadline_s: 120
     grace_s: 180
@@ -45,6 +47,7 @@ class _Model(BaseModel):
     dso_folder: str | None = None
     status_file: str | None = None
     write_journal: str | None = None
+    flex_state: str | None = None
     ev_schedule: str | None = None
     site_id: str = Field("site", min_length=1, max_length=64)
     solve_deadline_s: float = Field(120.0, gt=0, le=600)
@@ -65,6 +68,7 @@ class DaemonConfig:
     grace_s: float
     ev_schedule: Path | None = None
     write_journal: Path | None = None
+    flex_state: Path | None = None
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -88,4 +92,5 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
 
     return DaemonConfig(path, p(m.site), p(m.historian), tuple(p(x) for x in m.points),
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,
-                        m.solve_deadline_s, m.grace_s, p(m.ev_schedule), p(m.write_journal))
+                        m.solve_deadline_s, m.grace_s, p(m.ev_schedule), p(m.write_journal),
+                        p(m.flex_state))

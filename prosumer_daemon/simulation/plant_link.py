@@ -40,9 +40,11 @@ def measurement_rows(t_utc: datetime, meas: TwinMeasurement, t_amb_c: float,
 
 
 def step_rows(t_start_utc: datetime, rec: StepRecord) -> list[Row]:
-    """One step's metered means (stamped at the step start)."""
+    """One step's metered means (stamped at the step start); ``p_grid_kw`` is the grid meter
+    (import positive)."""
     return [(t_start_utc, {"p_fix_kw": float(rec.p_fix_kw), "p_pv_kw": float(rec.p_pv_kw),
-                           "dhw_draw_l": float(rec.dhw_draw_l)})]
+                           "dhw_draw_l": float(rec.dhw_draw_l),
+                           "p_grid_kw": float(rec.p_net_kw)})]
 
 
 def history_rows(index: Iterable[datetime], columns: Mapping[str, Iterable[float]]) -> list[Row]:

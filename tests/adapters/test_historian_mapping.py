@@ -27,7 +27,8 @@ def test_example_maps_every_controller_signal():
     m = load_mapping(ROOT / "config/historian.example.yaml")
     assert set(m.signals) == {
         "t_room_c.272", "t_room_c.273", "t_room_c.274", "t_dhw_c", "soc_bat_pct", "soc_ev_pct",
-        "ev_connected", "p_pv_kw", "p_fix_kw", "dhw_draw_l", "t_amb_c", "ghi_w_per_m2"}
+        "ev_connected", "p_pv_kw", "p_grid_kw", "p_fix_kw", "dhw_draw_l", "t_amb_c",
+        "ghi_w_per_m2"}
     a, b = m.signals["p_pv_kw"].factor_offset("p_pv_kw")
     assert a * 2500 + b == pytest.approx(-2.5)  # +2500 W from the inverter → −2.5 kW
     assert m.audit.retention_days == 400
