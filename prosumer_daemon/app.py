@@ -471,7 +471,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     (historian rows of one signal), ``solver_fail`` / ``solver_timeout`` / ``solver_ok`` (the
     MPC's ``make_step`` raises SolverFailed / SolverTimeout), ``audit_fail`` / ``audit_ok`` (the
     audit store's ``append`` raises StorageError(kind="disk_full")) and ``clock_jump`` (the cycle
-    clock skips one slot; the plant runs that slot on local control). ``observe`` (chaos mode):
+    clock skips one slot; the plant runs that slot on local control) and ``kill_daemon`` (the
+    process dies mid write batch and a new one starts). ``observe`` (chaos mode):
     called with ``("limits", point maps)`` once and ``("cycle", event dict)`` after each cycle;
     an exception escaping a cycle is then counted in the event instead of ending the run.
     Returns kpis.
@@ -497,7 +498,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
     from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
-    from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
+    from prosumer_daemon.runtime.cycle import Cycle, CycleOptions, cycle_id_for
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts
     from prosumer_daemon.runtime.scheduler import SimulatedTrigger
     from prosumer_daemon.simulation import plant_link
@@ -582,7 +583,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                                        latest_path=out / "envelope-latest.json",
                                        historian=historian, state_path=out / "flex-state.json")
             plc_dev = OpcUaDevice(plc.point_map)
-            inv_dev = ModbusDevice(inv.point_map.with_device(timeout_s=1.0))
+            inv_dev = daemon["switch"] = _KillSwitch(
+                ModbusDevice(inv.point_map.with_device(timeout_s=1.0)))
             daemon["cycle"] = Cycle(
                 site, historian=historian, forecasts=forecasts, controller=mpc, rules=rules,
                 guard=guard_for(site, maps),
@@ -600,7 +602,29 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
         step = {"i": 0}
         actions = {"kill_plc": plc.kill, "restart_plc": plc.restart,
                    "freeze_inverter": inv.freeze, "thaw_inverter": inv.thaw,
-                   "restart_daemon": restart_daemon}
+                   "restart_daemon": restart_daemon,
+                   "kill_daemon": lambda: daemon.update(kill=True)}
+
+        async def run_cycle(t0):
+            """This slot's cycle; with ``kill`` pending, the process "dies" once the first
+            device of the batch is written (the inverter's write never returns) and a new
+            one starts. Returns (result or None, killed)."""
+            if not daemon.pop("kill", False):
+                return await daemon["cycle"].run(t0), False
+            switch = daemon["switch"]
+            switch.armed = True
+            task = asyncio.ensure_future(daemon["cycle"].run(t0))
+            hit = asyncio.ensure_future(switch.hit.wait())
+            await asyncio.wait({task, hit}, return_when=asyncio.FIRST_COMPLETED)
+            hit.cancel()
+            if task.done():  # nothing was written this cycle (e.g. release): no kill
+                switch.armed = False
+                return task.result(), False
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            await restart_daemon()
+            return None, True
         chaos = _ChaosHooks(mpc, audit, engine, mapping)
         if observe is not None:
             observe("limits", maps)
@@ -647,17 +671,20 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             row_in = inputs.loc[pd.Timestamp(t0)]
             write_measurements(engine, mapping, chaos.filter_rows(plant_link.measurement_rows(
                 t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"])))
-            crash = None
+            crash, killed = None, False
             try:
-                res = await daemon["cycle"].run(t0)
+                res, killed = await run_cycle(t0)
             except Exception as err:
                 if observe is None:
                     raise
                 crash, res = f"{type(err).__name__}: {err}", None
             if observe is not None:
-                observe("cycle", chaos.event(idx, t0, res, crash))
+                ev = chaos.event(idx, t0, res, crash)
+                if killed:
+                    ev.update(killed=True, cycle_id=cycle_id_for(t0, "demo-site"))
+                observe("cycle", ev)
             if res is None:
-                res = _CrashedCycle(t0)
+                res = _CrashedCycle(t0, "killed" if killed else "crash")
             try:
                 pv = {n: await plc.get(n) for n, p in plc.map.points.items() if p.writable}
             except Exception:  # noqa: BLE001 — a killed PLC: the plant runs on local control
@@ -687,7 +714,9 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             row["plc_local_control"] = c_plc is None
             row["inverter_local_control"] = c_inv is None
             rows.append(row)
-            echo(demo_line(res, rec) if crash is None else f"{t0:%Y-%m-%d %H:%M}Z CRASH {crash}")
+            echo(f"{t0:%Y-%m-%d %H:%M}Z CRASH {crash}" if crash else
+                 f"{t0:%Y-%m-%d %H:%M}Z KILLED mid write batch; daemon restarted" if killed else
+                 demo_line(res, rec))
 
         try:
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
@@ -902,10 +931,33 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
 
 
 class _CrashedCycle:
-    """Stands in for the CycleResult of a cycle that raised (the plant runs on local control)."""
+    """Stands in for the CycleResult of a cycle that raised or whose process was killed (the
+    plant runs that slot on local control)."""
 
-    def __init__(self, t0):
-        self.t0_utc, self.level, self.forecasts, self.report = t0, "crash", None, None
+    def __init__(self, t0, level: str = "crash"):
+        self.t0_utc, self.level, self.forecasts, self.report = t0, level, None, None
+
+
+class _KillSwitch:
+    """A field device whose next write, once ``armed``, never returns (sets ``hit``): where the
+    demo's daemon "dies" mid write batch."""
+
+    def __init__(self, inner):
+        import asyncio
+
+        self.inner, self.armed, self.hit = inner, False, asyncio.Event()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    async def write(self, values):
+        import asyncio
+
+        if self.armed:
+            self.armed = False
+            self.hit.set()
+            await asyncio.Event().wait()
+        return await self.inner.write(values)
 
 
 class _ChaosHooks:

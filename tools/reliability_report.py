@@ -66,6 +66,10 @@ def figures_md(m: dict, command: str) -> str:
         f"| … of these, rows stored late (backlog re-appended) | "
         f"{m.get('audit_rows_stored_late', '—')} | all |",
         f"| … rows never written | {m['audit_rows_not_written_storage_fault']} | 0 |",
+        f"| processes killed mid write batch (PLC written, inverter not) | "
+        f"{m.get('killed_mid_write', '—')} | — |",
+        f"| … interrupted batches not flagged by the next process | "
+        f"{m.get('interrupted_unflagged', '—')} | 0 {goal(m.get('interrupted_unflagged', 0))} |",
         f"| memory growth (RSS, cycle {m['memory_from_cycle']} → end) | "
         f"{m['memory_growth_mb']:+.1f} MB ({m['rss_mb_start']} → {m['rss_mb_end']} MB) | flat "
         f"{'✅' if abs(m['memory_growth_mb']) <= 10 else '❌ (see Findings)'} |",
@@ -84,7 +88,8 @@ def figures_md(m: dict, command: str) -> str:
                     f"{'—' if hl is None else f'{hl:g}'} |")
     if m.get("unrecovered_faults"):
         rows += ["", f"Not recovered before the run ended: {m['unrecovered_faults']}."]
-    for key in ("crash_details", "unsafe_details", "audit_rows_lost_cycles"):
+    for key in ("crash_details", "unsafe_details", "audit_rows_lost_cycles",
+                "interrupted_unflagged_cycles"):
         if m.get(key):
             rows += ["", f"{key}: " + "; ".join(map(str, m[key]))]
     return "\n".join(rows)
@@ -126,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     tail = rest.split(END, 1)[1]
     a.doc.write_text(f"{head}{START}\n{figures_md(m, command)}\n{END}{tail}", encoding="utf-8")
     print(f"rewrote the figures in {a.doc}")
-    bad = m["crashes"] + m["unsafe_setpoints"] + m["undecided_cycles"] + m["audit_rows_lost"]
+    bad = (m["crashes"] + m["unsafe_setpoints"] + m["undecided_cycles"] + m["audit_rows_lost"]
+           + m.get("interrupted_unflagged", 0))
     return 1 if bad else 0
 
 

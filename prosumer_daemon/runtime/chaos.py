@@ -34,6 +34,8 @@ FAULT_CLASSES: dict[str, tuple[int, int]] = {
     "solver_timeout": (1, 4),      # make_step raises SolverTimeout
     "audit_disk_full": (1, 3),     # the audit store's append raises StorageError(disk_full)
     "clock_jump": (1, 1),          # the cycle clock skips one slot (no cycle for it)
+    "daemon_kill": (1, 1),         # the process dies mid write batch (PLC written, inverter
+                                   # not) and a new one starts: the batch must be flagged
 }
 STATE_SIGNALS = ("t_room_c.272", "t_room_c.273", "t_room_c.274", "t_dhw_c", "soc_bat_pct",
                  "soc_ev_pct", "ev_connected")
@@ -90,7 +92,8 @@ def fault_actions(schedule: Sequence[Fault]) -> dict[int, list[str]]:
     """``run_demo``'s ``faults``: cycle index → actions (``name`` or ``name:arg``)."""
     start = {"plc_kill": "kill_plc", "inverter_freeze": "freeze_inverter",
              "solver_failed": "solver_fail", "solver_timeout": "solver_timeout",
-             "audit_disk_full": "audit_fail", "clock_jump": "clock_jump"}
+             "audit_disk_full": "audit_fail", "clock_jump": "clock_jump",
+             "daemon_kill": "kill_daemon"}
     stop = {"plc_kill": "restart_plc", "inverter_freeze": "thaw_inverter",
             "solver_failed": "solver_ok", "solver_timeout": "solver_ok",
             "audit_disk_full": "audit_ok"}
@@ -141,7 +144,15 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
     lost_storage = 0
     refused_then_stored = 0  # append refused in its cycle, row present at the end (re-appended)
     lost_other = []
+    killed, unflagged = 0, []
     for e in events:
+        if e.get("killed"):  # no decision of its own: the next process must record it
+            killed += 1
+            unsafe += [f"cycle {e['i']}: {u}"
+                       for u in unsafe_writes(e.get("written") or {}, limits)]
+            if f"{e['cycle_id']}-interrupted" not in audit_payloads:
+                unflagged.append(e["i"])
+            continue
         if e.get("crash"):
             undecided.append(e["i"])
             continue
@@ -157,7 +168,8 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
                 lost_storage += 1
             else:
                 lost_other.append(e["i"])
-    fallbacks = Counter(e.get("level") or "crash" for e in events)
+    fallbacks = Counter(e.get("level") or ("killed" if e.get("killed") else "crash")
+                        for e in events)
     by_i = {e["i"]: e for e in events}
     recovery: dict[str, float] = {}
     healthy: dict[str, float] = {}
@@ -190,6 +202,9 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
         "audit_rows_not_written_storage_fault": lost_storage,
         "audit_appends_refused": sum(e.get("audit_ok") is False for e in events),
         "audit_rows_stored_late": refused_then_stored,
+        "killed_mid_write": killed,
+        "interrupted_unflagged": len(unflagged),
+        "interrupted_unflagged_cycles": unflagged[:20],
         "fallbacks": dict(sorted(fallbacks.items())),
         "recovery_s": dict(sorted(recovery.items())),
         "recovery_healthy_s": dict(sorted(healthy.items())),

@@ -604,10 +604,10 @@ class Cycle:
                   f"not confirmed {unconfirmed}")
         res.interrupted = {"cycle_id": cid, "state": state, "devices_written": written,
                            "devices_unconfirmed": unconfirmed}
-        self._pending_audit.appendleft(AuditRecord(f"{cid}-interrupted", t0, {
-            "cycle_id": f"{cid}-interrupted", "interrupted_cycle_id": cid, "t0_utc": _iso(t0),
-            "fallback_level": "interrupted", "setpoint_source": "", "reason": reason,
-            "detected_by": res.cycle_id, "journal": note}))
+        flag = CycleResult(f"{cid}-interrupted", t0, level="interrupted", reason=reason)
+        payload = flag.payload()  # the shape of every record, plus what the journal knew
+        payload.update(interrupted_cycle_id=cid, detected_by=res.cycle_id, journal=note)
+        self._pending_audit.appendleft(AuditRecord(flag.cycle_id, t0, payload))
         log.warning("write_batch_interrupted", interrupted_cycle_id=cid, state=state,
                     devices_written=written, devices_unconfirmed=unconfirmed)
 

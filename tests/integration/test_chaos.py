@@ -31,13 +31,14 @@ def test_chaos_soak_meets_goals(soak):
     assert m["unsafe_setpoints"] == 0, m["unsafe_details"]
     assert m["undecided_cycles"] == 0
     assert m["audit_rows_lost"] == 0, m["audit_rows_lost_cycles"]
+    assert m["killed_mid_write"] >= 1 and m["interrupted_unflagged"] == 0
     # the injected disk-full cycles were refused; their rows are either kept and re-appended
     # once the store is back (stored late) or counted as not written — nothing else is missing
     assert m["audit_appends_refused"] >= 1
     assert m["audit_rows_present"] + m["audit_rows_not_written_storage_fault"] == 40
     assert (m["audit_rows_stored_late"] + m["audit_rows_not_written_storage_fault"]
             == m["audit_appends_refused"])
-    assert sum(m["fallbacks"].values()) == 40
+    assert sum(m["fallbacks"].values()) == 40 and m["fallbacks"]["killed"] >= 1
     assert set(m["faults_injected"]) == set(ch.FAULT_CLASSES)
     assert set(m["recovery_s"]) == set(ch.FAULT_CLASSES)
     assert all(v >= 0 for v in m["recovery_s"].values())
@@ -61,6 +62,11 @@ def test_chaos_each_fault_class_has_its_effect(soak):
     times = [p["t0_utc"] for p in payloads]
     assert len(set(times)) == len(times)
     assert m["faults_injected"]["clock_jump"] >= 1
+    # daemon killed mid batch: the next process records it, half applied, and goes on
+    flags = [p for p in payloads if p["fallback_level"] == "interrupted"]
+    assert len(flags) == m["killed_mid_write"] >= 1
+    assert all("batch half applied" in p["reason"] and p["journal"]["written"] == ["plc1"]
+               for p in flags)
 
 
 def test_schedule_is_seeded_covering_and_non_overlapping():
