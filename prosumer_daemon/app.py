@@ -1019,11 +1019,11 @@ class _ChaosHooks:
     def _delete_since(self, signal: str, cutoff) -> None:
         import sqlalchemy as sa
 
-        from adapters.historian_sql.schema import build_tables
+        from adapters.historian_sql.writer import tables_for
 
         sig = self.mapping.signals[signal]
         tcfg = self.mapping.tables[sig.table]
-        table = build_tables(self.mapping)[1][sig.table]
+        table = tables_for(self.mapping)[1][sig.table]
         with self.engine.begin() as conn:
             conn.execute(sa.delete(table).where(table.c[tcfg.tag_column] == sig.tag,
                                                 table.c[tcfg.time_column] > cutoff))

@@ -7,7 +7,11 @@ NULL and NaN as NaN (which SQLite stores as NULL). Long tables get one row per (
 wide tables one row per time with the columns of the signals given. Rows are appended (no upsert).
 One transaction per call; database errors raise ``StorageError``.
 
-Public API: ``write_measurements``.
+The table objects are built once per mapping (``tables_for``): a new ``Table`` per call would
+give every insert a new compiled-cache key, and the engine's statement cache (500 entries)
+would fill with them — memory that only stops growing once the cache is full.
+
+Public API: ``write_measurements``, ``tables_for``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,17 @@ from adapters.historian_sql.mapping import HistorianMapping
 from adapters.historian_sql.schema import build_tables
 
 Value = float | int | bool | None
+_TABLES: dict[int, tuple[HistorianMapping, sa.MetaData, dict[str, sa.Table]]] = {}
+
+
+def tables_for(mapping: HistorianMapping) -> tuple[sa.MetaData, dict[str, sa.Table]]:
+    """``build_tables(mapping)``, built once per mapping object (at most 16 kept)."""
+    hit = _TABLES.get(id(mapping))
+    if hit is None or hit[0] is not mapping:
+        if len(_TABLES) >= 16:
+            _TABLES.pop(next(iter(_TABLES)))
+        hit = _TABLES[id(mapping)] = (mapping, *build_tables(mapping))
+    return hit[1], hit[2]
 
 
 def _raw(value: Value, a: float, b: float) -> float | None:
@@ -41,7 +56,7 @@ def write_measurements(
     create: bool = False,
 ) -> int:
     """Append ``(t_utc, {signal: canonical value})`` rows; returns the number of rows inserted."""
-    metadata, tables = build_tables(mapping)
+    metadata, tables = tables_for(mapping)
     long_rows: dict[str, list[dict]] = {}
     wide_rows: dict[str, list[dict]] = {}
     for t_utc, values in rows:
