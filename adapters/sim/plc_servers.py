@@ -59,11 +59,18 @@ class _SimBase:
         self.running = False
 
     async def kill(self) -> None:
-        """The device goes away: connections reset, port refused until ``restart()``."""
-        await self.stop()
+        """The device goes away: connections reset, port refused until ``restart()``. Only the
+        proxy goes down: the backend keeps running with its state (a PLC's retained memory), so
+        a kill/restart does not rebuild the server (an asyncua address space is ~30 MB)."""
+        if self.proxy is not None:
+            await self.proxy.stop()
 
     async def restart(self) -> None:
-        await self.start()
+        if not self.running:
+            await self.start()
+            return
+        self.proxy.thaw()
+        await self.proxy.start(self.proxy.port)
 
     def freeze(self) -> None:
         self.proxy.freeze()
