@@ -6,6 +6,7 @@ It wires configuration, data sources and controllers together for the CLI comman
 from __future__ import annotations
 
 import contextlib
+import gc
 from datetime import datetime, timedelta
 from pathlib import Path
 
@@ -291,6 +292,26 @@ def guard_for(site: SiteParams, point_maps) -> object:
     return Guard(limits)
 
 
+def trim_heap() -> None:
+    """Give freed heap memory back to the OS after a cycle (glibc ``malloc_trim``; a no-op
+    elsewhere). The cycle's worker threads (historian read, solve, audit) leave freed memory in
+    glibc's per-thread arenas, which a daemon running for months would otherwise keep."""
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            _MALLOC_TRIM = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM = None
+
+
 def routes_for(devices_and_maps) -> list:
     """A DeviceRoute per (device, point map): its writable points; heartbeat wrap from its type."""
     from prosumer_daemon.runtime.cycle import DeviceRoute
@@ -456,7 +477,7 @@ def demo_line(res, rec=None) -> str:
 async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
                    echo=print, faults: dict[int, str | list[str]] | None = None,
-                   observe=None) -> dict:
+                   observe=None, timeseries: bool = True) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
@@ -475,6 +496,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     process dies mid write batch and a new one starts). ``observe`` (chaos mode):
     called with ``("limits", point maps)`` once and ``("cycle", event dict)`` after each cycle;
     an exception escaping a cycle is then counted in the event instead of ending the run.
+    ``timeseries=False`` (the soak) keeps no per-cycle KPI row (≈ 2 KB a cycle, which a soak
+    would count as memory growth): no timeseries.csv and figures, kpis.json with counts only.
     Returns kpis.
     """
     import asyncio
@@ -595,6 +618,15 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
 
         async def restart_daemon() -> None:
             await daemon["cycle"].close()
+            # a new process starts with an empty heap: free the old daemon (its object graph is
+            # cyclic, only the cyclic gc frees it) before the new one is built, so two never
+            # coexist here and raise this process's memory high-water mark for good
+            old = daemon.pop("flex")
+            daemon["envelopes"] += old.agent.envelopes
+            del old
+            daemon.pop("cycle")
+            daemon.pop("switch")
+            gc.collect()
             start_daemon()
 
         start_daemon()
@@ -678,6 +710,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 if observe is None:
                     raise
                 crash, res = f"{type(err).__name__}: {err}", None
+            trim_heap()
             if observe is not None:
                 ev = chaos.event(idx, t0, res, crash)
                 if killed:
@@ -706,14 +739,15 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             rec = twin.step(cmd, 15)
             write_measurements(engine, mapping, plant_link.step_rows(t0, rec))
             tracker.observe(t0, meas.truth or meas, rec)
-            sp = plant_link.setpoints_from_command(cmd, t0)
-            solve_s = res.report.wall_s if res.report is not None else float("nan")
-            status = res.report.status if res.report is not None else "none"
-            p_fc = float(fc.p_pv_kw[0]) if fc is not None else float("nan")
-            row = _row(t0, rec, sp, row_in, res.level, solve_s, status, p_fc)
-            row["plc_local_control"] = c_plc is None
-            row["inverter_local_control"] = c_inv is None
-            rows.append(row)
+            if timeseries:
+                sp = plant_link.setpoints_from_command(cmd, t0)
+                solve_s = res.report.wall_s if res.report is not None else float("nan")
+                status = res.report.status if res.report is not None else "none"
+                p_fc = float(fc.p_pv_kw[0]) if fc is not None else float("nan")
+                row = _row(t0, rec, sp, row_in, res.level, solve_s, status, p_fc)
+                row["plc_local_control"] = c_plc is None
+                row["inverter_local_control"] = c_inv is None
+                rows.append(row)
             echo(f"{t0:%Y-%m-%d %H:%M}Z CRASH {crash}" if crash else
                  f"{t0:%Y-%m-%d %H:%M}Z KILLED mid write batch; daemon restarted" if killed else
                  demo_line(res, rec))
@@ -722,15 +756,18 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
         finally:
             await daemon["cycle"].close()
-    df = _add_bands(pd.DataFrame(rows), site)
-    k = kpis(df, rooms, STEP.total_seconds() / 3600, tracker.departures)
+    k: dict = {}
+    if timeseries:
+        df = _add_bands(pd.DataFrame(rows), site)
+        k = kpis(df, rooms, STEP.total_seconds() / 3600, tracker.departures)
     k["wall_s"] = _time.perf_counter() - wall0
     k["ev_departure_details"] = [d.__dict__ for d in tracker.departures]
     k["audit_records"] = audit.count()
     k["envelopes"] = daemon["envelopes"] + daemon["flex"].agent.envelopes
     (out / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
-    df.to_csv(out / "timeseries.csv", index=False)
-    _figures(df, rooms, out, f"demo: {start:%Y-%m-%d}, {n_cycles} cycles")
+    if timeseries:
+        df.to_csv(out / "timeseries.csv", index=False)
+        _figures(df, rooms, out, f"demo: {start:%Y-%m-%d}, {n_cycles} cycles")
     logfile.close()
     import structlog
 
@@ -893,6 +930,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
         if r.reloaded:
             apply_site(reloader.current(), r.structural)
         res = await cycle.run(t0)
+        trim_heap()
         notifier.status(f"cycle {res.cycle_id}: {res.level}")
         if cfg.status_file is not None:
             try:
@@ -1095,6 +1133,9 @@ async def run_chaos(out_dir: str | Path = "chaos-output", cycles: int = 2000, se
         if kind == "limits":
             limits.update(ch.limits_from_maps(data))
             return
+        # what soak_metrics needs: the written values are checked here, once, and not kept
+        # (≈ 1 KB a cycle the soak would count as memory growth)
+        data["unsafe"] = ch.unsafe_writes(data.pop("written", None) or {}, limits)
         events.append(data)
         rss.append(ch.rss_mb())
         if echo is not None and (data["crash"] or len(events) % every == 0):
@@ -1102,7 +1143,8 @@ async def run_chaos(out_dir: str | Path = "chaos-output", cycles: int = 2000, se
                  + (f", CRASH {data['crash']}" if data["crash"] else ""))
 
     await run_demo(out_dir, cycles=cycles, seed=seed, history_days=history_days,
-                   echo=lambda _line: None, faults=ch.fault_actions(schedule), observe=observe)
+                   echo=lambda _line: None, faults=ch.fault_actions(schedule), observe=observe,
+                   timeseries=False)
     with sqlite3.connect(Path(out_dir) / "audit.sqlite") as db:
         payloads = {cid: json.loads(p) for cid, p in
                     db.execute("select cycle_id, payload from prosumer_audit")}

@@ -70,9 +70,14 @@ def figures_md(m: dict, command: str) -> str:
         f"{m.get('killed_mid_write', '—')} | — |",
         f"| … interrupted batches not flagged by the next process | "
         f"{m.get('interrupted_unflagged', '—')} | 0 {goal(m.get('interrupted_unflagged', 0))} |",
-        f"| memory growth (RSS, cycle {m['memory_from_cycle']} → end) | "
-        f"{m['memory_growth_mb']:+.1f} MB ({m['rss_mb_start']} → {m['rss_mb_end']} MB) | flat "
-        f"{'✅' if abs(m['memory_growth_mb']) <= 10 else '❌ (see Findings)'} |",
+        f"| memory trend (RSS, least-squares slope, cycle "
+        f"{m.get('memory_slope_from_cycle', '—')} → end) | "
+        f"{m.get('memory_slope_kb_per_cycle', float('nan')):+.2f} KB/cycle = "
+        f"{m.get('memory_mb_per_30_days', float('nan')):+.1f} MB per 30 days | ≤ 10 MB per 30 days "
+        f"{'✅' if abs(m.get('memory_mb_per_30_days', 1e9)) <= 10 else '❌ (see Findings)'} |",
+        f"| memory growth incl. warm-up (RSS, cycle {m['memory_from_cycle']} → end) | "
+        f"{m['memory_growth_mb']:+.1f} MB "
+        f"({m['rss_mb_start']} → {m['rss_mb_end']} MB, peak {m.get('rss_mb_peak', '—')} MB) | — |",
         f"| point writes refused by a device | {m.get('refused_point_writes', 0)} | — |",
         "",
         "Fallbacks by level (cycles): " + ", ".join(f"{k} {v}" for k, v in

@@ -17,6 +17,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections import deque
 from collections.abc import Mapping, Sequence
 
 from pymodbus.client import AsyncModbusTcpClient
@@ -56,6 +57,9 @@ def _fail_pending_on_disconnect(client: AsyncModbusTcpClient) -> None:
     ctx.callback_disconnected = failing
 
 
+WRITE_LOG_KEEP = 256  # FC16 requests kept in ModbusDevice.write_log
+
+
 class ModbusDevice:
     """FieldDevice for one Modbus TCP server (one unit id)."""
 
@@ -67,8 +71,9 @@ class ModbusDevice:
         self._client: AsyncModbusTcpClient | None = None
         self._lock = asyncio.Lock()
         self._lost_logged = False
-        #: FC16 requests sent as (address, count), for tests and diagnostics.
-        self.write_log: list[tuple[int, int]] = []
+        #: the last FC16 requests sent as (address, count), for tests and diagnostics; bounded,
+        #: the daemon writes every cycle for months
+        self.write_log: deque[tuple[int, int]] = deque(maxlen=WRITE_LOG_KEEP)
 
     @property
     def connected(self) -> bool:

@@ -132,6 +132,32 @@ def unsafe_writes(written: Mapping[str, Mapping[str, object]],
     return bad
 
 
+def _unsafe(e: Mapping, limits: Mapping) -> list[str]:
+    """The event's unsafe writes: ``unsafe`` when the soak checked them as they happened (it
+    keeps no ``written`` values then, to stay small), else from ``written``."""
+    if "unsafe" in e:
+        return list(e["unsafe"])
+    return unsafe_writes(e.get("written") or {}, limits)
+
+
+def memory_trend(rss_mb: Sequence[float], step_s: float = 900.0) -> dict:
+    """RSS growth with the warm-up left out: the least-squares slope over the second half of
+    the run. The first few hundred cycles fill allocator arenas, import-time and solver caches
+    (a one-off rise that levels off); a leak shows as a slope that stays."""
+    h = len(rss_mb) // 2
+    tail = [float(v) for v in rss_mb[h:]]
+    n = len(tail)
+    slope = 0.0  # MB per cycle
+    if n >= 2:
+        xm, ym = (n - 1) / 2, sum(tail) / n
+        slope = (sum((k - xm) * (v - ym) for k, v in enumerate(tail))
+                 / sum((k - xm) ** 2 for k in range(n)))
+    return {"memory_trend_mb": round(slope * max(n - 1, 0), 2),
+            "memory_slope_from_cycle": h,
+            "memory_slope_kb_per_cycle": round(slope * 1024, 3),
+            "memory_mb_per_30_days": round(slope * 30 * 86400 / step_s, 1)}
+
+
 def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
                  audit_payloads: Mapping[str, Mapping], limits: Mapping, *,
                  rss_mb: Sequence[float], memory_from: int = 100, step_s: float = 900.0) -> dict:
@@ -149,14 +175,14 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
         if e.get("killed"):  # no decision of its own: the next process must record it
             killed += 1
             unsafe += [f"cycle {e['i']}: {u}"
-                       for u in unsafe_writes(e.get("written") or {}, limits)]
+                       for u in _unsafe(e, limits)]
             if f"{e['cycle_id']}-interrupted" not in audit_payloads:
                 unflagged.append(e["i"])
             continue
         if e.get("crash"):
             undecided.append(e["i"])
             continue
-        unsafe += [f"cycle {e['i']}: {u}" for u in unsafe_writes(e.get("written") or {}, limits)]
+        unsafe += [f"cycle {e['i']}: {u}" for u in _unsafe(e, limits)]
         p = audit_payloads.get(e["cycle_id"])
         level = (p or {}).get("fallback_level", e.get("level") if p is None else None)
         if level not in LEVELS:
@@ -210,8 +236,10 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
         "recovery_healthy_s": dict(sorted(healthy.items())),
         "unrecovered_faults": dict(unrecovered),
         "faults_injected": dict(sorted(Counter(f.kind for f in schedule).items())),
-        "memory_growth_mb": round(growth, 2),
+        "memory_growth_mb": round(growth, 2),  # RSS, cycle k0 → end, warm-up included
+        **memory_trend(rss_mb, step_s),  # the fitted slope over the second half: the goal
         "memory_from_cycle": k0,
+        "rss_mb_peak": round(max(rss_mb), 1) if rss_mb else None,
         "rss_mb_start": round(rss_mb[k0], 1) if len(rss_mb) > k0 else None,
         "rss_mb_end": round(rss_mb[-1], 1) if rss_mb else None,
     }

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 import uuid
+from collections import deque
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
@@ -30,6 +31,7 @@ MAX_ROOM_EXTRA_KH = 0.25
 MAX_TANK_EXTRA_KH = 0.5
 # a delivered request "kept comfort" if no room lost more than this during its window + rebound
 COMFORT_KEPT_KH = 0.1
+ENVELOPE_TIMES_KEEP = 10_000  # FlexAgent.envelope_s: the last envelope timings (≈ 100 days)
 
 
 def deficit_kh(plan: Plan) -> dict[str, float]:
@@ -94,7 +96,8 @@ class FlexAgent:
     service: FlexService = field(init=False)
     logs: list[RequestLog] = field(default_factory=list)
     envelopes: int = 0
-    envelope_s: list[float] = field(default_factory=list)
+    envelope_s: deque[float] = field(
+        default_factory=lambda: deque(maxlen=ENVELOPE_TIMES_KEEP))
 
     def __post_init__(self) -> None:
         self.service = FlexService(self.site_id, self.site.flex, verify=self._verify)

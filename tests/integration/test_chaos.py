@@ -107,3 +107,15 @@ def test_metrics_count_unsafe_undecided_lost_and_recovery():
     assert m["recovery_s"] == {"solver_failed": 1800.0}
     assert m["fallbacks"] == {"crash": 1, "mpc": 2, "rules": 2}
     assert m["memory_growth_mb"] == 1.5
+
+
+def test_memory_trend_leaves_the_warm_up_out():
+    warm = [100.0 + min(k, 80) for k in range(200)]  # rises 80 MB, then flat
+    t = ch.memory_trend(warm)
+    assert t["memory_slope_from_cycle"] == 100 and t["memory_slope_kb_per_cycle"] == 0.0
+    leak = [100.0 + 0.01 * k for k in range(200)]  # 10 KB a cycle for good
+    t = ch.memory_trend(leak)
+    assert abs(t["memory_slope_kb_per_cycle"] - 10.24) < 1e-6
+    assert abs(t["memory_mb_per_30_days"] - 28.8) < 0.05  # 2880 cycles of 15 min
+    m = ch.soak_metrics([], [], {}, {}, rss_mb=warm)
+    assert m["memory_growth_mb"] == 30.0 and m["memory_trend_mb"] == 0.0  # from cycle 50
