@@ -312,7 +312,9 @@ def chaos(
     typer.echo(f"{m['cycles']} cycles in {m['wall_s']:.0f} s: crashes {m['crashes']}, unsafe "
                f"setpoints {m['unsafe_setpoints']}, undecided {m['undecided_cycles']}, audit "
                f"rows lost {m['audit_rows_lost']} (+{m['audit_rows_not_written_storage_fault']} "
-               f"not written during storage faults), memory growth {m['memory_growth_mb']} MB")
+               f"not written during storage faults), killed mid batch {m['killed_mid_write']} "
+               f"({m['interrupted_unflagged']} unflagged), memory growth "
+               f"{m['memory_growth_mb']} MB, trend {m['memory_mb_per_30_days']} MB per 30 days")
     typer.echo(f"fallbacks {m['fallbacks']}")
     typer.echo(f"recovery_s {m['recovery_s']}")
     typer.echo(f"faults {m['faults_injected']}")
