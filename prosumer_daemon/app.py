@@ -477,7 +477,8 @@ def demo_line(res, rec=None) -> str:
 async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
                    echo=print, faults: dict[int, str | list[str]] | None = None,
-                   observe=None, timeseries: bool = True) -> dict:
+                   observe=None, timeseries: bool = True,
+                   read_deadline_s: float = 30.0) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
@@ -491,12 +492,16 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     adds ``signal_<stale|missing|nan|out_of_range|flatline>:<signal>`` and ``signal_ok:<signal>``
     (historian rows of one signal), ``solver_fail`` / ``solver_timeout`` / ``solver_ok`` (the
     MPC's ``make_step`` raises SolverFailed / SolverTimeout), ``audit_fail`` / ``audit_ok`` (the
-    audit store's ``append`` raises StorageError(kind="disk_full")) and ``clock_jump`` (the cycle
+    audit store's ``append`` raises StorageError of that kind), ``historian_<down|slow|ok>``
+    (the daemon's historian engine cannot connect / every query waits 1.5 × the read deadline),
+    ``net_<latency|reset|refuse>:<plc|inverter>`` and ``net_ok:<device>`` (the device's fault
+    proxy; latency: 0.6 × its time-out each way), ``clock_jump`` (the cycle
     clock skips one slot; the plant runs that slot on local control) and ``kill_daemon`` (the
     process dies mid write batch and a new one starts). ``observe`` (chaos mode):
     called with ``("limits", point maps)`` once and ``("cycle", event dict)`` after each cycle;
     an exception escaping a cycle is then counted in the event instead of ending the run.
-    ``timeseries=False`` (the soak) keeps no per-cycle KPI row (≈ 2 KB a cycle, which a soak
+    ``read_deadline_s``: the cycle's read and forecast deadlines. ``timeseries=False`` (the
+    soak) keeps no per-cycle KPI row (≈ 2 KB a cycle, which a soak
     would count as memory growth): no timeseries.csv and figures, kpis.json with counts only.
     Returns kpis.
     """
@@ -579,7 +584,9 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     write_measurements(engine, mapping, plant_link.history_rows(
         hist.index[:i_start].to_pydatetime(), {c: hist.data[c][:i_start]
                                                  for c in History.COLUMNS}), create=True)
-    historian = SqlHistorian(engine, mapping)
+    # the daemon reads through its own engine (its own connections, as a separate process
+    # would); the twin's data logger writes through ``engine``
+    historian = SqlHistorian(make_engine(f"sqlite:///{out / 'historian.sqlite'}"), mapping)
     audit = SqlAuditStore(make_engine(f"sqlite:///{out / 'audit.sqlite'}"),
                           retention_days=400)
     builder = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=False)
@@ -613,7 +620,9 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 guard=guard_for(site, maps),
                 routes=routes_for([(plc_dev, plc.point_map), (inv_dev, inv.point_map)]),
                 audit=audit, envelope=daemon["flex"],
-                options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0),
+                options=CycleOptions(site_id="demo-site", solve_deadline_s=30.0,
+                                     read_deadline_s=read_deadline_s,
+                                     forecast_deadline_s=read_deadline_s),
                 journal=FileWriteJournal(out / "write-journal.json"))
 
         async def restart_daemon() -> None:
@@ -657,7 +666,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 await task
             await restart_daemon()
             return None, True
-        chaos = _ChaosHooks(mpc, audit, engine, mapping)
+        chaos = _ChaosHooks(mpc, audit, engine, mapping, historian.engine, 1.5 * read_deadline_s)
+        sims = {"plc": plc, "inverter": inv}
         if observe is not None:
             observe("limits", maps)
 
@@ -693,12 +703,19 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                     done = actions[a]()
                     if asyncio.iscoroutine(done):
                         await done
+                elif a.startswith("net_"):  # the fault proxy in front of one device
+                    mode, _, dev = a.removeprefix("net_").partition(":")
+                    sim = sims[dev]
+                    await sim.network("pass" if mode == "ok" else mode,
+                                      600.0 * sim.map.device.timeout_s)
                 elif a == "clock_jump":
                     await skipped_slot(t0)
                     chaos.offset += STEP
                     t0 = t0 + STEP
                 else:
                     chaos.apply(a, t0)
+                    if a == "historian_ok":  # the slot is 15 min later: what the slow
+                        await daemon["cycle"].settle(10.0)  # historian held has finished
             meas = twin.measure()
             row_in = inputs.loc[pd.Timestamp(t0)]
             write_measurements(engine, mapping, chaos.filter_rows(plant_link.measurement_rows(
@@ -1001,16 +1018,26 @@ class _KillSwitch:
 class _ChaosHooks:
     """The soak's fault injection inside ``run_demo``: wraps the MPC's ``make_step`` and the audit
     store's ``append`` (both pass through while no fault is active), rewrites or deletes one
-    signal's historian rows, and keeps the clock offset of clock jumps."""
+    signal's historian rows, fails or slows the daemon's historian engine (``reader``: its
+    connect raises, or each query first sleeps ``slow_s``), and keeps the clock offset of clock
+    jumps."""
 
-    def __init__(self, mpc, audit, engine, mapping):
+    def __init__(self, mpc, audit, engine, mapping, reader, slow_s: float):
+        import sqlite3
+        import threading
         from datetime import timedelta
+
+        import sqlalchemy as sa
 
         from prosumer_daemon.errors import SolverFailed, SolverTimeout, StorageError
 
         self.offset = timedelta(0)
         self.solver: str | None = None
-        self.audit_down = False
+        self.audit_down: str | None = None  # the StorageError kind while the store fails
+        self.historian_fault: str | None = None  # "down" / "slow" while the historian is
+        self.reader = reader
+        self.answering = threading.Event()  # cleared while slow: queries wait for it
+        self.answering.set()
         self.signals: dict[str, list] = {}  # signal → [kind, held value]
         self.engine, self.mapping = engine, mapping
         solve, append = mpc.make_step, audit.append
@@ -1024,19 +1051,35 @@ class _ChaosHooks:
 
         def append_record(record):
             if self.audit_down:
-                raise StorageError("chaos: injected disk full", kind="disk_full",
+                raise StorageError(f"chaos: injected {self.audit_down}", kind=self.audit_down,
                                    operation="audit append")
             return append(record)
 
+        def connect(*_args):
+            if self.historian_fault == "down":
+                raise sqlite3.OperationalError("unable to open database file (chaos)")
+
+        def execute(*_args):
+            if self.historian_fault == "slow":
+                self.answering.wait(slow_s)
+
         mpc.make_step = make_step
         audit.append = append_record
+        sa.event.listen(reader, "do_connect", connect)
+        sa.event.listen(reader, "before_cursor_execute", execute)
 
     def apply(self, action: str, t0) -> None:
         name, _, arg = action.partition(":")
         if name in ("solver_fail", "solver_timeout", "solver_ok"):
             self.solver = {"solver_fail": "fail", "solver_timeout": "timeout"}.get(name)
         elif name in ("audit_fail", "audit_ok"):
-            self.audit_down = name == "audit_fail"
+            self.audit_down = (arg or "disk_full") if name == "audit_fail" else None
+        elif name in ("historian_down", "historian_slow", "historian_ok"):
+            self.historian_fault = (None if name == "historian_ok"
+                                    else name.removeprefix("historian_"))
+            (self.answering.clear if name == "historian_slow" else self.answering.set)()
+            if name == "historian_down":
+                self.reader.dispose()  # pooled connections go too: every connect must fail
         elif name == "signal_ok":
             self.signals.pop(arg, None)
         elif name.startswith("signal_"):
@@ -1100,16 +1143,19 @@ class _ChaosHooks:
     def event(self, i: int, t0, res, crash: str | None) -> dict:
         if res is None:
             return {"i": i, "t0": t0.timestamp(), "cycle_id": None, "level": None,
-                    "audit_ok": None, "storage_fault": self.audit_down, "written": {},
+                    "audit_ok": None, "storage_fault": bool(self.audit_down), "written": {},
                     "refused": 0, "crash": crash}
         return {"i": i, "t0": t0.timestamp(), "cycle_id": res.cycle_id, "level": res.level,
-                "audit_ok": res.audit_ok, "storage_fault": self.audit_down,
+                "audit_ok": res.audit_ok, "storage_fault": bool(self.audit_down),
                 "written": {d: {p: s.value for p, s in st.items() if s.ok}
                             for d, st in res.written.items()},
                 "refused": sum(not s.ok for st in res.written.values() for s in st.values()),
                 "degraded": sorted(res.degraded), "crash": crash,
                 "healthy": bool(res.level == "mpc" and res.writes_ok and not res.degraded
                                 and res.audit_ok is not False)}
+
+
+CHAOS_READ_DEADLINE_S = 2.0  # the soak's read/forecast deadline (a slow historian exceeds it)
 
 
 async def run_chaos(out_dir: str | Path = "chaos-output", cycles: int = 2000, seed: int = 0, *,
@@ -1144,7 +1190,7 @@ async def run_chaos(out_dir: str | Path = "chaos-output", cycles: int = 2000, se
 
     await run_demo(out_dir, cycles=cycles, seed=seed, history_days=history_days,
                    echo=lambda _line: None, faults=ch.fault_actions(schedule), observe=observe,
-                   timeseries=False)
+                   timeseries=False, read_deadline_s=CHAOS_READ_DEADLINE_S)
     with sqlite3.connect(Path(out_dir) / "audit.sqlite") as db:
         payloads = {cid: json.loads(p) for cid, p in
                     db.execute("select cycle_id, payload from prosumer_audit")}

@@ -299,7 +299,8 @@ def chaos(
     history_days: int = typer.Option(1, min=1, help="days of twin history for identification"),
 ) -> None:
     """Soak: the demo daemon against the twin with seeded random faults (PLC kill, inverter
-    freeze, historian signal faults, solver failure/time-out, audit disk full, clock jump)."""
+    freeze, network latency/reset/refuse, historian down/slow and signal faults, solver
+    failure/time-out, audit disk full/read-only, clock jump, daemon killed mid write batch)."""
     import asyncio
 
     from prosumer_daemon import app as root

@@ -1,11 +1,13 @@
 """Simulated field devices for tests and the demo: a TwinCAT-like PLC (asyncua server) and a
 battery / EV / PV inverter (pymodbus server), both built from a point map.
 
-Each listens on 127.0.0.1 behind a ``FreezableProxy`` on a free port (``.port``, ``.point_map``
+Each listens on 127.0.0.1 behind a ``FaultProxy`` on a free port (``.port``, ``.point_map``
 points a client at it) and is an async context manager. Fault hooks: ``freeze()``/``thaw()``
 (stop answering, sockets stay open), ``kill()``/``restart()`` (server process gone: connections
-reset, port refused; the register / variable state survives like a PLC's retained memory), and
-``override(name, value)`` (the device's own logic pins a value, so a read-back differs).
+reset, port refused; the register / variable state survives like a PLC's retained memory),
+``await network(mode)`` (the proxy's pass/latency/blackhole/reset/refuse: the network between
+client and device) and ``override(name, value)`` (the device's own logic pins a value, so a
+read-back differs).
 Touches only local sockets and, with ``secure=True``, a temporary PKI folder.
 """
 
@@ -16,7 +18,7 @@ from pathlib import Path
 
 from adapters.modbus.codec import decode, encode
 from adapters.points import PointMap, from_raw, to_raw
-from adapters.sim.proxy import FreezableProxy
+from adapters.sim.fault_proxy import FaultProxy
 
 
 def free_port() -> int:
@@ -31,7 +33,7 @@ class _SimBase:
 
     def __init__(self, point_map: PointMap):
         self.map = point_map
-        self.proxy: FreezableProxy | None = None
+        self.proxy: FaultProxy | None = None
         self.backend_port = 0
         self.running = False
 
@@ -43,7 +45,7 @@ class _SimBase:
         self.backend_port = free_port()
         await self._start()
         if self.proxy is None:
-            self.proxy = FreezableProxy(self.backend_port)
+            self.proxy = FaultProxy(self.backend_port)
             await self.proxy.start()
         else:
             self.proxy.upstream_port = self.backend_port
@@ -74,6 +76,10 @@ class _SimBase:
 
     def freeze(self) -> None:
         self.proxy.freeze()
+
+    async def network(self, mode: str, latency_ms: float | None = None) -> None:
+        """The network to the device: ``FaultProxy.set_mode`` (``pass`` restores it)."""
+        await self.proxy.set_mode(mode, latency_ms)
 
     def thaw(self) -> None:
         self.proxy.thaw()

@@ -50,6 +50,7 @@ from prosumer_daemon.errors import InputError
 SCHEMA_VERSION = "1.0"
 SCHEMA_PATH = Path(__file__).parent / "schema" / "flex-messages.v1.schema.json"
 MAX_STEPS = 288
+MAX_STEP_H = 24.0  # an envelope step longer than a day is not a control step
 """At most three days of 15-min steps in one envelope or report."""
 MAX_MESSAGE_BYTES = 4_000_000
 
@@ -131,7 +132,7 @@ class Step(_Model):
     """One step of the envelope's grid: its start and length [h]."""
 
     start: UtcDatetime
-    dt_h: float = Field(gt=0)
+    dt_h: float = Field(gt=0, le=MAX_STEP_H)
 
 
 class EnergyBounds(_Model):
@@ -593,8 +594,8 @@ def parse_message(raw: bytes | str | dict, *, max_bytes: int = MAX_MESSAGE_BYTES
         return _ADAPTER.validate_json(text, strict=True)
     except ValidationError as err:
         raise InputError(describe_error(err)) from err
-    except (ValueError, TypeError, RecursionError) as err:  # defensive: never crash a channel
-        raise InputError(f"{kind}: unusable message: {err}") from err
+    except (ValueError, TypeError, RecursionError, OverflowError) as err:  # never crash a
+        raise InputError(f"{kind}: unusable message: {err}") from err       # channel
 
 
 def describe_error(err: ValidationError, limit: int = 10) -> str:

@@ -33,10 +33,17 @@ FAULT_CLASSES: dict[str, tuple[int, int]] = {
     "solver_failed": (1, 4),       # make_step raises SolverFailed
     "solver_timeout": (1, 4),      # make_step raises SolverTimeout
     "audit_disk_full": (1, 3),     # the audit store's append raises StorageError(disk_full)
+    "audit_read_only": (1, 3),     # … StorageError(read_only)
+    "historian_down": (1, 8),      # the daemon's historian connections fail (up to 2 h)
+    "historian_slow": (1, 2),      # every historian query takes longer than the read deadline
+    "net_latency": (1, 3),         # fault proxy: latency above the device time-out
+    "net_reset": (1, 3),           # fault proxy: every connection reset
+    "net_refuse": (1, 3),          # fault proxy: the port refuses connections
     "clock_jump": (1, 1),          # the cycle clock skips one slot (no cycle for it)
     "daemon_kill": (1, 1),         # the process dies mid write batch (PLC written, inverter
                                    # not) and a new one starts: the batch must be flagged
 }
+DEVICES = ("plc", "inverter")  # the simulated servers behind a fault proxy
 STATE_SIGNALS = ("t_room_c.272", "t_room_c.273", "t_room_c.274", "t_dhw_c", "soc_bat_pct",
                  "soc_ev_pct", "ev_connected")
 LEVELS = ("mpc", "previous_plan", "rules", "release")
@@ -47,7 +54,7 @@ class Fault:
     kind: str
     start: int          # first cycle index affected
     duration: int       # cycles affected
-    signal: str = ""    # historian faults: the signal
+    target: str = ""    # signal faults: the signal; net faults: the device
 
     @property
     def end(self) -> int:
@@ -64,17 +71,19 @@ def make_schedule(n_cycles: int, seed: int, *, warmup: int = 2, max_gap: int = 6
     first = list(classes)
     rng.shuffle(first)
 
-    def signal_for(kind: str) -> str:
+    def target_for(kind: str) -> str:
         if kind == "signal_flatline":
             return "t_dhw_c"  # the signal with a sample-count flat-line check (24 samples)
         if kind.startswith("signal_"):
             return rng.choice(STATE_SIGNALS)
+        if kind.startswith("net_"):
+            return rng.choice(DEVICES)
         return ""
 
     for kind in first:  # coverage round: every class once, short, one clean cycle after
         if i + 1 >= n_cycles:
             break
-        faults.append(Fault(kind, i, 1, signal_for(kind)))
+        faults.append(Fault(kind, i, 1, target_for(kind)))
         i += 2
     while True:
         i += rng.randint(0, max_gap - 1)
@@ -83,7 +92,7 @@ def make_schedule(n_cycles: int, seed: int, *, warmup: int = 2, max_gap: int = 6
         d = rng.randint(lo, hi)
         if i + d + 1 > n_cycles:
             break
-        faults.append(Fault(kind, i, d, signal_for(kind)))
+        faults.append(Fault(kind, i, d, target_for(kind)))
         i += d + 1
     return faults
 
@@ -92,17 +101,19 @@ def fault_actions(schedule: Sequence[Fault]) -> dict[int, list[str]]:
     """``run_demo``'s ``faults``: cycle index → actions (``name`` or ``name:arg``)."""
     start = {"plc_kill": "kill_plc", "inverter_freeze": "freeze_inverter",
              "solver_failed": "solver_fail", "solver_timeout": "solver_timeout",
-             "audit_disk_full": "audit_fail", "clock_jump": "clock_jump",
-             "daemon_kill": "kill_daemon"}
+             "audit_disk_full": "audit_fail:disk_full", "audit_read_only": "audit_fail:read_only",
+             "historian_down": "historian_down", "historian_slow": "historian_slow",
+             "clock_jump": "clock_jump", "daemon_kill": "kill_daemon"}
     stop = {"plc_kill": "restart_plc", "inverter_freeze": "thaw_inverter",
             "solver_failed": "solver_ok", "solver_timeout": "solver_ok",
-            "audit_disk_full": "audit_ok"}
+            "audit_disk_full": "audit_ok", "audit_read_only": "audit_ok",
+            "historian_down": "historian_ok", "historian_slow": "historian_ok"}
     out: dict[int, list[str]] = {}
     for f in schedule:
-        if f.kind.startswith("signal_"):
-            kind = f.kind.removeprefix("signal_")
-            out.setdefault(f.start, []).append(f"signal_{kind}:{f.signal}")
-            out.setdefault(f.end, []).insert(0, f"signal_ok:{f.signal}")
+        if f.kind.startswith(("signal_", "net_")):
+            family = f.kind.partition("_")[0]
+            out.setdefault(f.start, []).append(f"{f.kind}:{f.target}")
+            out.setdefault(f.end, []).insert(0, f"{family}_ok:{f.target}")
         else:
             out.setdefault(f.start, []).append(start[f.kind])
             if f.kind in stop:

@@ -112,6 +112,7 @@ class CycleOptions:
     solve_deadline_s: float = 60.0
     envelope_deadline_s: float = 60.0
     read_deadline_s: float = 30.0
+    forecast_deadline_s: float = 30.0  # the forecast source reads the historian's history too
     audit_deadline_s: float = 30.0
     max_blind_s: float = 7200.0   # every signal unmeasured this long: no MPC, no rules
     previous_plan_max_age_s: float = 7200.0  # an older plan is not followed open loop
@@ -263,7 +264,8 @@ class Cycle:
         self.last_plan: Plan | None = None
         self.last_written: dict[str, Any] | None = None
         self.last_good: dict[str, float] = {}
-        self._busy: dict[str, asyncio.Future] = {}  # worker thread per kind: solver, historian
+        self._forecast_problem = ""
+        self._busy: dict[str, asyncio.Future] = {}  # worker thread per kind (solver, historian, …)
         self._signals = _Transitions(self.log)
         self._sources = _Transitions(self.log)
         self._pending_audit: deque[AuditRecord] = deque(maxlen=AUDIT_BACKLOG)
@@ -311,8 +313,8 @@ class Cycle:
                 res.timings_s[phase] = time.perf_counter() - t
                 log.info("phase", phase=phase, duration_s=round(res.timings_s[phase], 4))
 
-        samples = await timed("read", self._read, t0)
-        res.state = await timed("estimate", self._estimate, t0, samples, res)
+        samples, read_problem = await timed("read", self._read, t0)
+        res.state = await timed("estimate", self._estimate, t0, samples, res, read_problem)
         res.forecasts = await timed("forecast", self._forecast, t0)
         blind = self._blind(t0, res)
         if blind:  # planning on invented state would be fiction: previous plan or release
@@ -359,27 +361,29 @@ class Cycle:
             self.on_result(res)
         return res
 
-    async def _read(self, t0: datetime):
+    async def _read(self, t0: datetime) -> tuple[Mapping, str]:
+        """The historian's samples, and why there are none when the read failed."""
         try:
             samples = await self._in_thread("historian", self.options.read_deadline_s,
                                             self.historian.latest, self.signals, t0)
             self._sources.update("historian", None, "source")
-            return samples
+            return samples, ""
         except TimeoutError as err:
             msg = str(err) or f"read deadline of {self.options.read_deadline_s:g} s passed"
-            self._sources.update("historian", f"timeout: {msg}", "source")
-            return {}
+            problem = f"historian timeout: {msg}"
         except Exception as err:  # a historian port should not raise; degrade if it does
-            self._sources.update("historian", f"error: {err}", "source")
-            return {}
+            problem = f"historian error: {type(err).__name__}: {err}"
+        self._sources.update("historian", problem, "source")
+        return {}, problem
 
-    def _estimate(self, t0: datetime, samples: Mapping, res: CycleResult) -> PlantState:
+    def _estimate(self, t0: datetime, samples: Mapping, res: CycleResult,
+                  read_problem: str = "") -> PlantState:
         values: dict[str, float] = {}
         for sig in self.signals:
             s = samples.get(sig)
             base, _, room = sig.partition(".")
             v = None if s is None or not s.ok else float(s.value)
-            problem = "missing" if s is None else s.problem
+            problem = (read_problem or "missing") if s is None else s.problem
             if v is not None and not math.isfinite(v):
                 v, problem = None, "not finite"
             lo_hi = PLAUSIBLE.get(base)
@@ -420,14 +424,22 @@ class Cycle:
         return (f"no plant state: no signal measured within {self.options.max_blind_s / 3600:g} h"
                 if self._measured_utc else "no plant state: no signal measured yet")
 
-    def _forecast(self, t0: datetime) -> Forecasts | None:
+    async def _forecast(self, t0: datetime) -> Forecasts | None:
+        """The forecasts, built in a worker thread (they read the historian's history, which
+        may hang like the read phase), awaited at most ``forecast_deadline_s``."""
         try:
-            fc = self.forecast_source(t0)
+            fc = await self._in_thread("forecasts", self.options.forecast_deadline_s,
+                                       self.forecast_source, t0)
+        except TimeoutError as err:
+            msg = str(err) or (f"forecast deadline of {self.options.forecast_deadline_s:g} s "
+                               "passed")
+            self._forecast_problem = f"timeout: {msg}"
         except Exception as err:
-            self._sources.update("forecasts", f"error: {err}", "source")
-            return None
-        self._sources.update("forecasts", None, "source")
-        return fc
+            self._forecast_problem = f"error: {type(err).__name__}: {err}"
+        else:
+            self._forecast_problem = ""
+        self._sources.update("forecasts", self._forecast_problem or None, "source")
+        return None if self._forecast_problem else fc
 
     async def _in_thread(self, kind: str, deadline_s: float, fn, *args):
         """``fn(*args)`` in a worker thread, awaited at most ``deadline_s``; the thread of a
@@ -443,7 +455,7 @@ class Cycle:
 
     async def _solve(self, res: CycleResult) -> tuple[bool, str]:
         if res.forecasts is None:
-            return False, "no forecasts"
+            return False, f"no forecasts ({self._forecast_problem})"
         try:
             plan = await self._in_thread("solver", self.options.solve_deadline_s,
                                          self.controller.make_step, res.state, res.forecasts)
@@ -610,6 +622,14 @@ class Cycle:
         self._pending_audit.appendleft(AuditRecord(flag.cycle_id, t0, payload))
         log.warning("write_batch_interrupted", interrupted_cycle_id=cid, state=state,
                     devices_written=written, devices_unconfirmed=unconfirmed)
+
+    async def settle(self, timeout_s: float) -> bool:
+        """Wait at most ``timeout_s`` for worker threads that timed-out calls left running;
+        True when none is left (accelerated-time harnesses: the next slot is 15 min later)."""
+        pending = [f for f in self._busy.values() if not f.done()]
+        if pending:
+            await asyncio.wait(pending, timeout=timeout_s)
+        return all(f.done() for f in pending)
 
     async def close(self) -> None:
         for r in self.routes:

@@ -196,6 +196,7 @@ def test_rejects_malformed_input_without_crashing():
         (("grid", "power_levels_kw"), [1.0, 0.0], ["increase strictly"]),
         (("steps", 3, "start"), "2025-01-15T00:50:00Z", ["steps[3].start", "does not follow"]),
         (("steps", 0, "dt_h"), 0.1, ["steps[0].dt_h = 0.1 is not a multiple"]),
+        (("steps", 4, "dt_h"), 1e308, ["steps.4.dt_h", "less than or equal to 24"]),
         (("valid_until",), "2025-01-14T00:00:00Z", ["valid_until", "not after valid_from"]),
         (("bounds_clamped", "clamped"), False, ["clamped = False contradicts"]),
         (("energy_bounds", "upper_kwh", 0), 1.0, ["upper_kwh[0] = 1.0 must be 0"]),
@@ -209,6 +210,15 @@ def test_envelope_rejects_inconsistent_arrays(path, value, fragments):
     node[path[-1]] = value
     text = _rejects(raw, *fragments)
     assert "FlexEnvelope." in text
+
+
+def test_times_past_the_calendar_are_rejected_not_raised():
+    """A step ending after year 9999 overflows datetime arithmetic: an InputError, not an
+    OverflowError escaping the channel (found by the fuzzer)."""
+    raw = envelope_dict()
+    raw["valid_from"] = raw["steps"][0]["start"] = "9999-12-31T23:59:00Z"
+    raw["valid_until"] = "9999-12-31T23:59:30Z"
+    _rejects(raw, "FlexEnvelope")
 
 
 def test_schema_names_every_message_and_requires_the_header():

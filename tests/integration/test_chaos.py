@@ -34,14 +34,14 @@ def test_chaos_soak_meets_goals(soak):
     assert m["killed_mid_write"] >= 1 and m["interrupted_unflagged"] == 0
     # the injected disk-full cycles were refused; their rows are either kept and re-appended
     # once the store is back (stored late) or counted as not written — nothing else is missing
-    assert m["audit_appends_refused"] >= 1
+    assert m["audit_appends_refused"] >= 2  # disk full and read-only
     assert m["audit_rows_present"] + m["audit_rows_not_written_storage_fault"] == 40
     assert (m["audit_rows_stored_late"] + m["audit_rows_not_written_storage_fault"]
             == m["audit_appends_refused"])
     assert sum(m["fallbacks"].values()) == 40 and m["fallbacks"]["killed"] >= 1
     assert set(m["faults_injected"]) == set(ch.FAULT_CLASSES)
     assert set(m["recovery_s"]) == set(ch.FAULT_CLASSES)
-    assert all(v >= 0 for v in m["recovery_s"].values())
+    assert all(v >= 0 for v in m["recovery_s"].values()) and m["unrecovered_faults"] == {}
     assert isinstance(m["memory_growth_mb"], float)
 
 
@@ -52,11 +52,15 @@ def test_chaos_each_fault_class_has_its_effect(soak):
     assert "SolverFailed: chaos" in reasons and "SolverTimeout: chaos" in reasons
     assert m["fallbacks"].get("previous_plan", 0) >= 2  # solver faults: the previous plan's step
     errors = " ".join(e for p in payloads for e in p["device_errors"].values())
-    assert "DeviceUnavailable" in errors  # PLC killed
-    assert "DeviceTimeout" in errors      # inverter frozen
+    assert "DeviceUnavailable" in errors  # PLC killed, connection reset
+    assert "DeviceTimeout" in errors      # inverter frozen, latency above the time-out
+    assert "cannot connect" in errors     # connection refused
     problems = " ".join(v for p in payloads for v in p["inputs"]["degraded"].values())
-    for trace in ("stale", "no sample", "NULL", "flat-lined"):
+    for trace in ("stale", "no sample", "NULL", "flat-lined",
+                  "historian unavailable",                      # historian down
+                  "historian timeout: read deadline of 2 s"):  # historian slow
         assert trace in problems, trace
+    assert "forecast deadline of 2 s passed" in reasons  # slow history reads, too
     assert "outside" in problems or "not a boolean" in problems  # out of range
     # clock jump: one slot without a cycle, so the cycle times skip 30 min once
     times = [p["t0_utc"] for p in payloads]

@@ -317,3 +317,43 @@ def test_hung_audit_store_hits_the_deadline_and_keeps_the_records(site, tmp_path
     assert "audit deadline of 0.3 s passed" in lost[0]["problem"]
     ids = [r.cycle_id for r in cycle.audit.store.page()]
     assert sorted(ids) == sorted({ok.cycle_id, *(r.cycle_id for r in hung), last.cycle_id})
+
+
+def test_hung_forecast_source_hits_its_deadline_and_never_stacks(site):
+    """The forecast source reads the historian's history: a hung one must not block the event
+    loop. The cycle falls back within ``forecast_deadline_s`` and starts no second build while
+    the first still hangs."""
+    cycle, *_ = make(site)
+    cycle.options = replace(cycle.options, forecast_deadline_s=0.3)
+    answers = threading.Event()
+    answers.set()
+    calls, build = [], cycle.forecast_source
+
+    def hanging(t0):
+        calls.append(t0)
+        answers.wait(10)
+        return build(t0)
+
+    cycle.forecast_source = hanging
+
+    async def four():
+        a = await cycle.run(T0)
+        answers.clear()
+        b = await cycle.run(T0 + STEP)
+        c = await cycle.run(T0 + 2 * STEP)  # b's build still hangs: no second one
+        assert not await cycle.settle(0.05)  # the build still hangs
+        answers.set()
+        assert await cycle.settle(2.0)
+        d = await cycle.run(T0 + 3 * STEP)
+        return a, b, c, d
+
+    with capture_logs() as logs:
+        a, b, c, d = asyncio.run(four())
+    assert a.level == d.level == "mpc"
+    assert b.level == c.level == "previous_plan" and b.writes_ok and c.writes_ok
+    assert b.timings_s["forecast"] < 0.45
+    assert "forecast deadline of 0.3 s passed" in b.reason
+    assert "earlier forecasts call is still running" in c.reason
+    ev = [e for e in logs if e.get("source") == "forecasts"]
+    assert [e["event"] for e in ev] == ["source_lost", "source_recovered"]
+    assert calls == [T0, T0 + STEP, T0 + 3 * STEP]
