@@ -292,24 +292,39 @@ def guard_for(site: SiteParams, point_maps) -> object:
     return Guard(limits)
 
 
-def trim_heap() -> None:
-    """Give freed heap memory back to the OS after a cycle (glibc ``malloc_trim``; a no-op
-    elsewhere). The cycle's worker threads (historian read, solve, audit) leave freed memory in
-    glibc's per-thread arenas, which a daemon running for months would otherwise keep."""
-    global _MALLOC_TRIM
-    if _MALLOC_TRIM is None:
+def _libc():
+    """glibc through ctypes, or None (another C library, or none found)."""
+    global _LIBC
+    if _LIBC is None:
         import ctypes
         import ctypes.util
 
         try:
-            _MALLOC_TRIM = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-        except (OSError, AttributeError):
-            _MALLOC_TRIM = False
-    if _MALLOC_TRIM:
-        _MALLOC_TRIM(0)
+            lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _LIBC = lib if hasattr(lib, "malloc_trim") and hasattr(lib, "mallopt") else False
+        except OSError:
+            _LIBC = False
+    return _LIBC or None
 
 
-_MALLOC_TRIM = None
+_LIBC = None
+M_ARENA_MAX = -8  # glibc's mallopt parameter
+
+
+def trim_heap() -> None:
+    """Give freed heap memory back to the OS after a cycle (glibc ``malloc_trim``; a no-op
+    elsewhere). The cycle's worker threads (historian read, forecasts, solve, audit) leave freed
+    memory in glibc's per-thread arenas, which a daemon running for months would otherwise keep."""
+    if (lib := _libc()) is not None:
+        lib.malloc_trim(0)
+
+
+def cap_arenas(n: int = 2) -> bool:
+    """At most ``n`` glibc malloc arenas from now on (``MALLOC_ARENA_MAX``; a no-op elsewhere,
+    False). Each worker thread otherwise may get an arena of its own, and every new one raises
+    the process's resident memory by a step that stays; call before the first worker thread."""
+    lib = _libc()
+    return lib is not None and bool(lib.mallopt(M_ARENA_MAX, n))
 
 
 def routes_for(devices_and_maps) -> list:
@@ -493,7 +508,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     (historian rows of one signal), ``solver_fail`` / ``solver_timeout`` / ``solver_ok`` (the
     MPC's ``make_step`` raises SolverFailed / SolverTimeout), ``audit_fail`` / ``audit_ok`` (the
     audit store's ``append`` raises StorageError of that kind), ``historian_<down|slow|ok>``
-    (the daemon's historian engine cannot connect / every query waits 1.5 × the read deadline),
+    (the daemon's historian engine cannot connect / every query waits up to 1.5 × the read
+    deadline, answered when the fault ends),
     ``net_<latency|reset|refuse>:<plc|inverter>`` and ``net_ok:<device>`` (the device's fault
     proxy; latency: 0.6 × its time-out each way), ``clock_jump`` (the cycle
     clock skips one slot; the plant runs that slot on local control) and ``kill_daemon`` (the
@@ -545,6 +561,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from prosumer_daemon.simulation.scenario_config import load_scenario
     from prosumer_daemon.simulation.twin import DigitalTwin, load_twin_config
 
+    cap_arenas()
     wall0 = _time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -913,6 +930,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
     from prosumer_daemon.simulation.experiment import ForecastBuilder
 
     configure(json=True)
+    cap_arenas()
     cycle, cfg = build_daemon(config)
     reloader = ConfigReloader(cfg.site)
     notifier = Notifier(environ)
@@ -1019,7 +1037,7 @@ class _ChaosHooks:
     """The soak's fault injection inside ``run_demo``: wraps the MPC's ``make_step`` and the audit
     store's ``append`` (both pass through while no fault is active), rewrites or deletes one
     signal's historian rows, fails or slows the daemon's historian engine (``reader``: its
-    connect raises, or each query first sleeps ``slow_s``), and keeps the clock offset of clock
+    connect raises, or each query first waits up to ``slow_s``), and keeps the clock offset of clock
     jumps."""
 
     def __init__(self, mpc, audit, engine, mapping, reader, slow_s: float):

@@ -61,8 +61,8 @@ def figures_md(m: dict, command: str) -> str:
         f"| undecided cycles (no fallback level, or raised) | {m['undecided_cycles']} | "
         f"0 {goal(m['undecided_cycles'])} |",
         f"| audit rows lost | {m['audit_rows_lost']} | 0 {goal(m['audit_rows_lost'])} |",
-        f"| audit appends refused (injected disk full) | {m.get('audit_appends_refused', '—')} "
-        f"| — |",
+        f"| audit appends refused (injected disk full / read-only) | "
+        f"{m.get('audit_appends_refused', '—')} | — |",
         f"| … of these, rows stored late (backlog re-appended) | "
         f"{m.get('audit_rows_stored_late', '—')} | all |",
         f"| … rows never written | {m['audit_rows_not_written_storage_fault']} | 0 |",
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     a.doc.write_text(f"{head}{START}\n{figures_md(m, command)}\n{END}{tail}", encoding="utf-8")
     print(f"rewrote the figures in {a.doc}")
     bad = (m["crashes"] + m["unsafe_setpoints"] + m["undecided_cycles"] + m["audit_rows_lost"]
-           + m.get("interrupted_unflagged", 0))
+           + m.get("interrupted_unflagged", 0) + (abs(m.get("memory_mb_per_30_days", 0)) > 10))
     return 1 if bad else 0
 
 
