@@ -6,7 +6,9 @@ persistence signals (``p_fix_kw``, ``dhw_draw_l``, ``p_pv_kw``, ``t_amb_c``, ``g
 with ``Historian.history``, snaps them onto the 15-min grid and calls ``ForecastBuilder.build``.
 Weather and carbon intensity come from the builder's ``inputs`` table (the demo: the shipped
 reference data with the emulated NWP errors; production: a forecast table, see
-``forecast_table_scenario``). Touches only the historian port.
+``forecast_table_scenario``). When a history read fails (historian down), the column's last good
+rows are used for at most ``max_stale`` (2 h, the cycle's ``max_blind_s``); the forecast from them
+is persistence from an older point. Touches only the historian port.
 """
 
 from __future__ import annotations
@@ -80,15 +82,39 @@ class HistorianForecasts:
     ``ev_schedule`` (optional) refreshes the driver's EV plan every cycle."""
 
     def __init__(self, builder: ForecastBuilder, historian: Historian,
-                 lookback: timedelta = timedelta(days=8), ev_schedule: EvSchedule | None = None):
+                 lookback: timedelta = timedelta(days=8), ev_schedule: EvSchedule | None = None,
+                 max_stale: timedelta = timedelta(hours=2)):
         self.builder, self.historian, self.lookback = builder, historian, lookback
         self.ev_schedule = ev_schedule
+        self.max_stale = max_stale
+        self._last: dict[str, tuple[datetime, list]] = {}  # column → (read at, rows)
+        self._failing: set[str] = set()
+
+    def _rows(self, col: str, t0_utc: datetime) -> list:
+        """The column's rows of the look-back; the last good ones (≤ ``max_stale`` old) when
+        the read fails, else the error."""
+        try:
+            rows = self.historian.history(col, t0_utc - self.lookback, t0_utc)
+        except Exception as err:
+            read_at, rows = self._last.get(col, (None, None))
+            if rows is None or not timedelta(0) <= t0_utc - read_at <= self.max_stale:
+                raise
+            if col not in self._failing:
+                log.warning("forecast_history_stale", column=col, since=read_at.isoformat(),
+                            error=f"{type(err).__name__}: {err}")
+            self._failing.add(col)
+            return rows
+        if col in self._failing:
+            log.info("forecast_history_fresh", column=col)
+            self._failing.discard(col)
+        self._last[col] = (t0_utc, rows)
+        return rows
 
     def history(self, t0_utc: datetime) -> History:
         index = pd.date_range(t0_utc - self.lookback, t0_utc, freq=STEP)
         hist = History(index)
         for col in History.COLUMNS:
-            for t, v in self.historian.history(col, t0_utc - self.lookback, t0_utc):
+            for t, v in self._rows(col, t0_utc):
                 ts = pd.Timestamp(t).floor(STEP)
                 if ts in hist.pos and ts < pd.Timestamp(t0_utc):
                     hist.put(ts.to_pydatetime(), **{col: v})
