@@ -1052,9 +1052,9 @@ class _ChaosHooks:
         self.offset = timedelta(0)
         self.solver: str | None = None
         self.audit_down: str | None = None  # the StorageError kind while the store fails
-        self.historian_fault: str | None = None  # "down" / "slow" while the historian is
+        self.historian_down = False
         self.reader = reader
-        self.answering = threading.Event()  # cleared while slow: queries wait for it
+        self.answering = threading.Event()  # cleared while the historian is slow
         self.answering.set()
         self.signals: dict[str, list] = {}  # signal → [kind, held value]
         self.engine, self.mapping = engine, mapping
@@ -1074,12 +1074,11 @@ class _ChaosHooks:
             return append(record)
 
         def connect(*_args):
-            if self.historian_fault == "down":
+            if self.historian_down:
                 raise sqlite3.OperationalError("unable to open database file (chaos)")
 
         def execute(*_args):
-            if self.historian_fault == "slow":
-                self.answering.wait(slow_s)
+            self.answering.wait(slow_s)  # at once unless slow
 
         mpc.make_step = make_step
         audit.append = append_record
@@ -1093,10 +1092,9 @@ class _ChaosHooks:
         elif name in ("audit_fail", "audit_ok"):
             self.audit_down = (arg or "disk_full") if name == "audit_fail" else None
         elif name in ("historian_down", "historian_slow", "historian_ok"):
-            self.historian_fault = (None if name == "historian_ok"
-                                    else name.removeprefix("historian_"))
+            self.historian_down = name == "historian_down"
             (self.answering.clear if name == "historian_slow" else self.answering.set)()
-            if name == "historian_down":
+            if self.historian_down:
                 self.reader.dispose()  # pooled connections go too: every connect must fail
         elif name == "signal_ok":
             self.signals.pop(arg, None)

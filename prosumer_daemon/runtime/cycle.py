@@ -264,7 +264,6 @@ class Cycle:
         self.last_plan: Plan | None = None
         self.last_written: dict[str, Any] | None = None
         self.last_good: dict[str, float] = {}
-        self._forecast_problem = ""
         self._busy: dict[str, asyncio.Future] = {}  # worker thread per kind (solver, historian, …)
         self._signals = _Transitions(self.log)
         self._sources = _Transitions(self.log)
@@ -315,13 +314,13 @@ class Cycle:
 
         samples, read_problem = await timed("read", self._read, t0)
         res.state = await timed("estimate", self._estimate, t0, samples, res, read_problem)
-        res.forecasts = await timed("forecast", self._forecast, t0)
+        res.forecasts, fc_problem = await timed("forecast", self._forecast, t0)
         blind = self._blind(t0, res)
         if blind:  # planning on invented state would be fiction: previous plan or release
             mpc_ok, detail = False, blind
             res.timings_s["solve"] = 0.0
         else:
-            mpc_ok, detail = await timed("solve", self._solve, res)
+            mpc_ok, detail = await timed("solve", self._solve, res, fc_problem)
         prev_sp = (None if mpc_ok or self.last_plan is None or t0 - self.last_plan.t0_utc
                    > timedelta(seconds=opt.previous_plan_max_age_s)
                    else self._previous_step(self.last_plan, t0))
@@ -361,20 +360,24 @@ class Cycle:
             self.on_result(res)
         return res
 
+    async def _source(self, kind: str, what: str, deadline_s: float, fn, *args):
+        """``fn(*args)`` through ``_in_thread``; returns (result or None, problem or ""), the
+        problem (``timeout: …`` / ``error: …``) also updates the source ``kind``."""
+        try:
+            out, problem = await self._in_thread(kind, deadline_s, fn, *args), ""
+        except TimeoutError as err:
+            msg = str(err) or f"{what} deadline of {deadline_s:g} s passed"
+            out, problem = None, f"timeout: {msg}"
+        except Exception as err:  # a port should not raise; degrade if it does
+            out, problem = None, f"error: {type(err).__name__}: {err}"
+        self._sources.update(kind, problem or None, "source")
+        return out, problem
+
     async def _read(self, t0: datetime) -> tuple[Mapping, str]:
         """The historian's samples, and why there are none when the read failed."""
-        try:
-            samples = await self._in_thread("historian", self.options.read_deadline_s,
-                                            self.historian.latest, self.signals, t0)
-            self._sources.update("historian", None, "source")
-            return samples, ""
-        except TimeoutError as err:
-            msg = str(err) or f"read deadline of {self.options.read_deadline_s:g} s passed"
-            problem = f"historian timeout: {msg}"
-        except Exception as err:  # a historian port should not raise; degrade if it does
-            problem = f"historian error: {type(err).__name__}: {err}"
-        self._sources.update("historian", problem, "source")
-        return {}, problem
+        samples, problem = await self._source("historian", "read", self.options.read_deadline_s,
+                                              self.historian.latest, self.signals, t0)
+        return (samples, "") if not problem else ({}, f"historian {problem}")
 
     def _estimate(self, t0: datetime, samples: Mapping, res: CycleResult,
                   read_problem: str = "") -> PlantState:
@@ -424,22 +427,11 @@ class Cycle:
         return (f"no plant state: no signal measured within {self.options.max_blind_s / 3600:g} h"
                 if self._measured_utc else "no plant state: no signal measured yet")
 
-    async def _forecast(self, t0: datetime) -> Forecasts | None:
+    async def _forecast(self, t0: datetime) -> tuple[Forecasts | None, str]:
         """The forecasts, built in a worker thread (they read the historian's history, which
         may hang like the read phase), awaited at most ``forecast_deadline_s``."""
-        try:
-            fc = await self._in_thread("forecasts", self.options.forecast_deadline_s,
-                                       self.forecast_source, t0)
-        except TimeoutError as err:
-            msg = str(err) or (f"forecast deadline of {self.options.forecast_deadline_s:g} s "
-                               "passed")
-            self._forecast_problem = f"timeout: {msg}"
-        except Exception as err:
-            self._forecast_problem = f"error: {type(err).__name__}: {err}"
-        else:
-            self._forecast_problem = ""
-        self._sources.update("forecasts", self._forecast_problem or None, "source")
-        return None if self._forecast_problem else fc
+        return await self._source("forecasts", "forecast", self.options.forecast_deadline_s,
+                                  self.forecast_source, t0)
 
     async def _in_thread(self, kind: str, deadline_s: float, fn, *args):
         """``fn(*args)`` in a worker thread, awaited at most ``deadline_s``; the thread of a
@@ -453,9 +445,9 @@ class Cycle:
         self._busy[kind] = fut
         return await asyncio.wait_for(asyncio.shield(fut), deadline_s)
 
-    async def _solve(self, res: CycleResult) -> tuple[bool, str]:
+    async def _solve(self, res: CycleResult, fc_problem: str = "") -> tuple[bool, str]:
         if res.forecasts is None:
-            return False, f"no forecasts ({self._forecast_problem})"
+            return False, f"no forecasts ({fc_problem})"
         try:
             plan = await self._in_thread("solver", self.options.solve_deadline_s,
                                          self.controller.make_step, res.state, res.forecasts)
