@@ -17,12 +17,14 @@ nothing else. Layout (see ``config/points/*.example.yaml``)::
 * Secrets never sit in the map: the password comes from an environment variable or a file.
 
 Errors: one ``ConfigError`` listing every problem as ``<yaml.path> (line N): message (got value)``.
-Public API: ``PointMap``, ``Point``, ``load_point_map``, ``parse_point_map``, ``REGISTERS``.
+Public API: ``PointMap``, ``Point``, ``PointCheck``, ``load_point_map``, ``parse_point_map``,
+``REGISTERS``.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -121,6 +123,14 @@ class Security(_Model):
     def _check(self) -> Security:
         if self.policy != "None" and (self.certificate is None or self.private_key is None):
             raise ValueError(f"policy {self.policy} needs certificate and private_key")
+        if self.policy == "None":
+            ignored = sorted(k for k in ("mode", "certificate", "private_key",
+                                         "server_certificate", "application_uri")
+                             if k in self.model_fields_set)
+            if ignored:
+                raise ValueError(f"policy None (no security, lab only) would ignore "
+                                 f"{', '.join(ignored)}: remove them or set policy "
+                                 "Basic256Sha256")
         if self.password_env and self.password_file:
             raise ValueError("give password_env or password_file, not both")
         return self
@@ -181,6 +191,24 @@ class PointMap(_Model):
     def with_device(self, **changes: Any) -> PointMap:
         """A copy with device fields replaced (tests: point a map at a simulator's port)."""
         return self.model_copy(update={"device": self.device.model_copy(update=changes)})
+
+
+@dataclass(frozen=True)
+class PointCheck:
+    """One row of a device check (``prosumer-daemon check``): where the point is, what the
+    device says it is, the value read, and ``status`` ("ok" or the problem)."""
+
+    device: str
+    point: str
+    address: str
+    type: str
+    value: float | bool | None
+    unit: str
+    status: str = "ok"
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
 
 
 def to_raw(point: Point, value: float | bool | int) -> float | int | bool:
@@ -271,7 +299,7 @@ def split_refused(pmap: PointMap, values, encode):
         point = pmap.points.get(name)
         why = refusal(name, point, value)
         if why:
-            statuses[name] = PointStatus(name, False, value, why)
+            statuses[name] = PointStatus(name, False, None, why)  # never sent, never read
         else:
             encoded[name] = encode(point, value)
     return statuses, encoded

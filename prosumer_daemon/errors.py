@@ -74,6 +74,19 @@ class DeviceTimeout(DeviceUnavailable):
     """The device did not answer within the configured timeout."""
 
 
+class MapMismatch(DeviceError):
+    """The point map does not match the device (node missing, wrong DataType, not writable,
+    registers not readable); ``problems`` has one line per point."""
+
+    def __init__(self, message: str, device: str = "", problems: tuple[str, ...] = ()):
+        super().__init__(message, device)
+        self.problems = tuple(problems)
+
+
+class WrongUnitId(DeviceError):
+    """A Modbus gateway or server is up but does not answer the configured unit id."""
+
+
 STORAGE_KINDS = ("disk_full", "read_only", "unavailable", "error")
 
 

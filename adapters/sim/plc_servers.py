@@ -102,21 +102,64 @@ class _SimBase:
 
 
 class SimModbusServer(_SimBase):
-    """Holding registers 0 … (last point + 1) of one unit id, all zero at first."""
+    """Holding registers 0 … (last point + 1) of one unit id, all zero at first.
 
-    def __init__(self, point_map: PointMap):
+    Like a real device it answers only its own unit id: as a gateway (``gateway=True``, the
+    default) with exception 0x0B (target device failed to respond) for any other, or silently
+    (no answer, as a plain device). ``missing`` addresses answer exception 0x02 (illegal data
+    address) to any request that touches them; ``refuse(name, code)`` makes every write that
+    touches the point's registers answer that exception (the whole request is refused, as
+    Modbus does); the PLC's own registers (``writable: false`` in the map) refuse writes with
+    0x02 as well."""
+
+    def __init__(self, point_map: PointMap, gateway: bool = True,
+                 missing: tuple[int, ...] = ()):
         super().__init__(point_map)
         last = max(p.address + p.n_registers for p in point_map.points.values())
         self.registers = [0] * (last + 1)
         self.pins: dict[int, int] = {}  # register → value the device forces
         self.fc16: list[tuple[int, int]] = []  # (address, count) of every FC16 received
+        self.gateway = gateway
+        self.missing = frozenset(missing)
+        self.refusals: dict[str, int] = {}  # point → Modbus exception code for writes
+        self.write_counts: dict[str, int] = {}  # accepted writes per point
+        self._read_only = {a for p in point_map.points.values() if not p.writable
+                           for a in range(p.address, p.address + p.n_registers)}
         self._server = None
+
+    def refuse(self, name: str, code: int = 0x03) -> None:
+        """Writes touching ``name`` answer exception ``code`` until ``accept(name)``."""
+        self.refusals[name] = code
+
+    def accept(self, name: str | None = None) -> None:
+        if name is None:
+            self.refusals.clear()
+        else:
+            self.refusals.pop(name, None)
+
+    def _touches(self, name: str, address: int, count: int) -> bool:
+        p = self.map.points[name]
+        return address < p.address + p.n_registers and p.address < address + count
 
     @property
     def point_map(self) -> PointMap:
         return self.map.with_device(host="127.0.0.1", port=self.port)
 
     async def _action(self, fc, start, address, count, registers, set_values):
+        from pymodbus.constants import ExcCodes
+
+        span = set(range(address, address + count))
+        if span & self.missing:
+            return ExcCodes.ILLEGAL_ADDRESS
+        if set_values is not None:
+            if span & self._read_only:
+                return ExcCodes.ILLEGAL_ADDRESS
+            for name, code in self.refusals.items():
+                if self._touches(name, address, count):
+                    return ExcCodes(code)
+            for name in self.map.points:
+                if self._touches(name, address, count):
+                    self.write_counts[name] = self.write_counts.get(name, 0) + 1
         if fc == 16:
             self.fc16.append((address, count))
         for reg, value in self.pins.items():
@@ -133,7 +176,8 @@ class SimModbusServer(_SimBase):
 
         block = SimData(0, values=list(self.registers), datatype=DataType.REGISTERS)
         device = SimDevice(id=self.map.device.unit_id, simdata=[block], action=self._action)
-        self._server = ModbusTcpServer(device, address=("127.0.0.1", self.backend_port))
+        self._server = ModbusTcpServer(device, address=("127.0.0.1", self.backend_port),
+                                       ignore_missing_devices=not self.gateway)
         await self._server.serve_forever(background=True)
         self.registers = self._server.context.devices[self.map.device.unit_id].block["x"][2]
 
@@ -196,15 +240,33 @@ _VT = {"REAL": "Float", "LREAL": "Double", "INT": "Int16", "UINT": "UInt16", "DI
 class SimOpcUaServer(_SimBase):
     """A TwinCAT-like PLC: variables of the point map in ``namespace_uri``.
 
-    ``other_namespaces`` are registered first, so the PLC namespace index differs from a guess.
-    With ``secure=True`` only Basic256Sha256 SignAndEncrypt with user/password is offered, and
-    client certificates must be in ``trusted/`` under ``pki`` (``trust(cert_path)``).
+    It behaves like a real server, not like the daemon's wishes: each node of a Write is applied
+    on its own with its own status (no rollback); a Variant whose type differs from the node's
+    DataType gets BadTypeMismatch, an unknown node BadNodeIdUnknown, a node without CurrentWrite
+    BadNotWritable, a value outside the PLC's own ``plc_limits`` BadOutOfRange. The PLC's program
+    is the truth, not the map: ``plc_types`` gives a variable another type than the map says
+    (e.g. LREAL), ``missing`` leaves variables out, ``read_only`` makes mapped setpoints
+    read-only; ``refuse(name, status)`` makes the PLC refuse writes to one node from now on.
+
+    ``other_namespaces`` are registered first, so the PLC namespace index differs from a guess
+    (TwinCAT: ``ns=4``). With ``secure=True`` only Basic256Sha256 SignAndEncrypt with
+    user/password is offered, and client certificates must be in ``trusted/`` under ``pki``
+    (``trust(cert_path)``).
     """
 
     def __init__(self, point_map: PointMap, other_namespaces: tuple[str, ...] = (),
                  secure: bool = False, pki: Path | None = None,
-                 users: dict[str, str] | None = None, trusted: tuple[Path, ...] = ()):
+                 users: dict[str, str] | None = None, trusted: tuple[Path, ...] = (),
+                 plc_types: dict[str, str] | None = None, missing: tuple[str, ...] = (),
+                 read_only: tuple[str, ...] = (),
+                 plc_limits: dict[str, tuple[float, float]] | None = None):
         super().__init__(point_map)
+        self.plc_types = dict(plc_types or {})
+        self.missing = frozenset(missing)
+        self.read_only = frozenset(read_only)
+        self.plc_limits = dict(plc_limits or {})
+        self.refusals: dict[str, str] = {}  # node name → StatusCode name answered to writes
+        self.write_counts: dict[str, int] = {}  # accepted writes per point
         self.other_namespaces = other_namespaces
         self.secure = secure
         self.pki = pki
@@ -233,12 +295,77 @@ class SimOpcUaServer(_SimBase):
         """Add a client certificate to the trust list (read at the next start)."""
         (self.pki / "trusted" / cert_path.name).write_bytes(cert_path.read_bytes())
 
+    def plc_type(self, name: str) -> str:
+        return self.plc_types.get(name, self.map.points[name].type)
+
     def _variant(self, name: str, value):
         from asyncua import ua
 
-        p = self.map.points[name]
+        p = self.map.points[name].model_copy(update={"type": self.plc_type(name)})
         raw = to_raw(p, value)
         return ua.Variant(raw, getattr(ua.VariantType, _VT[p.type]))
+
+    def refuse(self, name: str, status: str = "BadOutOfRange") -> None:
+        """The PLC refuses every write to ``name`` with ``status`` until ``accept(name)``."""
+        self.refusals[name] = status
+
+    def accept(self, name: str | None = None) -> None:
+        """Stop refusing ``name`` (every node when None)."""
+        if name is None:
+            self.refusals.clear()
+        else:
+            self.refusals.pop(name, None)
+
+    def _strict_write(self, server, write):
+        """Wrap the AttributeService's Write: per node, the checks a real PLC makes first."""
+        from asyncua import ua
+        from asyncua.crypto.permission_rules import UserRole
+
+        by_node = {}
+
+        async def checked(params, user=None):
+            if user is not None and user.role == UserRole.Admin:  # the PLC program itself
+                return await write(params, user=user)
+            if not by_node:
+                by_node.update({v.nodeid: n for n, v in self._nodes.items()})
+            results: list = [None] * len(params.NodesToWrite)
+            passed = []
+            for i, wv in enumerate(params.NodesToWrite):
+                name = by_node.get(wv.NodeId)
+                code = self._refusal(name, wv) if name is not None else None
+                if code is not None:
+                    results[i] = ua.StatusCode(getattr(ua.StatusCodes, code))
+                else:
+                    passed.append(i)
+            if passed:
+                sub = ua.WriteParameters()
+                sub.NodesToWrite = [params.NodesToWrite[i] for i in passed]
+                kwargs = {} if user is None else {"user": user}
+                for i, code in zip(passed, await write(sub, **kwargs), strict=True):
+                    results[i] = code
+                    name = by_node.get(params.NodesToWrite[i].NodeId)
+                    if name is not None and code.is_good():
+                        self.write_counts[name] = self.write_counts.get(name, 0) + 1
+            return results
+        return checked
+
+    def _refusal(self, name: str, wv) -> str | None:
+        from asyncua import ua
+
+        if wv.AttributeId != ua.AttributeIds.Value:
+            return None
+        if name in self.refusals:
+            return self.refusals[name]
+        if not self.map.points[name].writable or name in self.read_only:
+            return "BadNotWritable"
+        vt = wv.Value.Value.VariantType if wv.Value and wv.Value.Value is not None else None
+        if vt != getattr(ua.VariantType, _VT[self.plc_type(name)]):
+            return "BadTypeMismatch"
+        lo, hi = self.plc_limits.get(name, (None, None))
+        raw = wv.Value.Value.Value
+        if lo is not None and not lo <= float(raw) <= hi:
+            return "BadOutOfRange"
+        return None
 
     async def _start(self) -> None:
         from asyncua import Server, ua
@@ -269,14 +396,18 @@ class SimOpcUaServer(_SimBase):
         for name, p in self.map.points.items():
             uri = p.namespace_uri or self.map.device.namespace_uri
             idx = await server.register_namespace(uri)
+            if name in self.missing:
+                continue
             nodeid = ua.NodeId.from_string(f"ns={idx};{p.node}")
             var = await objects.add_variable(nodeid, f"{idx}:{p.node[2:]}",
                                              self._variant(name, self.values[name]))
-            if p.writable:
+            if p.writable and name not in self.read_only:
                 await var.set_writable()
             server.set_attribute_value_setter(nodeid, self._setter(name))
             self._nodes[name] = var
         self.namespace_index = await server.get_namespace_index(self.map.device.namespace_uri)
+        service = server.iserver.attribute_service
+        service.write = self._strict_write(server, service.write)
         await server.start()
         self._server = server
 
@@ -288,7 +419,8 @@ class SimOpcUaServer(_SimBase):
             if name in self.pins:
                 datavalue = ua.DataValue(self._variant(name, self.pins[name]))
             node.attributes[attr].value = datavalue
-            self.values[name] = from_raw(self.map.points[name], datavalue.Value.Value)
+            p = self.map.points[name].model_copy(update={"type": self.plc_type(name)})
+            self.values[name] = from_raw(p, datavalue.Value.Value)
         return store
 
     async def _stop(self) -> None:
@@ -297,7 +429,8 @@ class SimOpcUaServer(_SimBase):
 
     async def get(self, name: str):
         raw = await self._nodes[name].read_value()
-        return from_raw(self.map.points[name], raw)
+        return from_raw(self.map.points[name].model_copy(update={"type": self.plc_type(name)}),
+                        raw)
 
     async def set(self, name: str, value) -> None:
         from asyncua import ua

@@ -56,9 +56,11 @@ import structlog
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
 from prosumer_daemon.domain.signals import Forecasts, PlantState
+from prosumer_daemon.errors import DeviceTimeout, DeviceUnavailable
 from prosumer_daemon.ports import (
     AuditRecord,
     AuditStore,
+    Clock,
     FieldDevice,
     Historian,
     PointStatus,
@@ -92,6 +94,11 @@ class EnvelopeStage(Protocol):
     def __call__(self, state: PlantState, forecasts: Forecasts, plan: Plan, t0_utc: datetime,
                  publish: bool) -> tuple[Plan, dict | None]: ...
 
+
+#: written only after every setpoint of every device is accepted and verified (DESIGN §6)
+LEASE_POINTS = ("heartbeat", "valid_until_epoch_s")
+#: an optional writable BOOL: true with each lease, false when the daemon releases the PLC
+SUPERVISOR_POINT = "supervisor_enable"
 
 # cycle records kept in memory while the audit store refuses writes (≈ 10 days)
 AUDIT_BACKLOG = 1000
@@ -142,13 +149,15 @@ class CycleResult:
     written: dict[str, dict[str, PointStatus]] = field(default_factory=dict)  # device → point
     verified: dict[str, bool] = field(default_factory=dict)
     device_errors: dict[str, str] = field(default_factory=dict)
+    refused: dict[str, str] = field(default_factory=dict)  # "device.point" → cause
+    lease_withheld: bool = False       # setpoints were refused: no heartbeat/lease written
     timings_s: dict[str, float] = field(default_factory=dict)
     audit_ok: bool | None = None
     interrupted: dict | None = None    # a batch a killed process left half applied (journal)
 
     @property
     def writes_ok(self) -> bool:
-        return bool(self.written) and not self.device_errors and all(
+        return bool(self.written) and not self.device_errors and not self.refused and all(
             s.ok for st in self.written.values() for s in st.values()) and all(
             self.verified.values())
 
@@ -189,6 +198,7 @@ class CycleResult:
                             for p, s in st.items()} for d, st in self.written.items()},
             "read_back_verified": dict(self.verified),
             "device_errors": dict(self.device_errors),
+            "refused": dict(self.refused), "lease_withheld": self.lease_withheld,
             "timings_s": dict(self.timings_s),
             "interrupted_cycle": self.interrupted,
         }
@@ -243,7 +253,10 @@ class _Transitions:
 
 class Cycle:
     """The cycle over ports (see the module docstring). ``rules`` is the rule-based controller of
-    the ladder; ``clock`` is only used for the lease check of the previous plan (defaults to t0)."""
+    the ladder. ``clock`` (the real clock in production) dates the lease: ``valid_until`` is the
+    clock's now plus the plan's lease length, so a cycle planned for a past ``t0`` (``once --at``)
+    never writes a lease that has already run out; without a clock the lease is dated from t0
+    (simulated time)."""
 
     def __init__(self, site: SiteParams, *, historian: Historian, forecasts: ForecastSource,
                  controller: Controller, rules: Controller, guard: Guard,
@@ -251,8 +264,9 @@ class Cycle:
                  envelope: EnvelopeStage | None = None, ladder: FallbackLadder | None = None,
                  options: CycleOptions | None = None, logger=None,
                  on_result: Callable[[CycleResult], None] | None = None,
-                 journal: WriteJournal | None = None):
+                 journal: WriteJournal | None = None, clock: Clock | None = None):
         self.site = site
+        self.clock = clock
         self.historian, self.forecast_source = historian, forecasts
         self.controller, self.rules, self.guard = controller, rules, guard
         self.routes = list(routes)
@@ -482,9 +496,35 @@ class Cycle:
 
     def _guard(self, res: CycleResult) -> None:
         out = self.guard.apply(res.setpoints, self.last_written)
-        res.values, res.adjustments = out.values, out.adjustments
+        res.values, res.adjustments = dict(out.values), out.adjustments
+        if self.clock is not None and "valid_until_epoch_s" in res.values:
+            sp = res.setpoints
+            until = self.clock.now_utc() + (sp.valid_until_utc - res.t0_utc)
+            res.values["valid_until_epoch_s"] = int(until.timestamp())
+
+    async def _probe(self, route: DeviceRoute) -> None:
+        """Connect (a live-session check in the adapter) and read one point. A peer can accept
+        the TCP connect and still not answer (frozen, blackholed), so every device must answer
+        before any is written and a dead one releases the whole batch. A session that went
+        stale (the PLC restarted since the last cycle) gets one reconnect within the cycle."""
+        dev = route.device
+        probe = sorted(route.points)[:1]
+        try:
+            await dev.connect()
+            await dev.read(probe)
+        except DeviceTimeout:
+            raise
+        except DeviceUnavailable:
+            await dev.close()
+            await dev.connect()
+            await dev.read(probe)
 
     async def _write(self, res: CycleResult, health: CycleHealth) -> None:
+        """The write protocol of DESIGN §6: every setpoint of every device first, each read back;
+        only when all are accepted and verified, heartbeat and lease (and ``supervisor_enable``
+        true) in a separate, final write. Anything refused or unverified: no heartbeat or lease
+        this cycle (the PLCs take over within the lease), ``supervisor_enable`` false where a
+        device has it, level ``release`` with the per-point cause; the next cycle starts over."""
         if self.options.dry_run:
             level, reason = choose(health)
             res.level, res.reason = level.value, reason
@@ -493,11 +533,7 @@ class Cycle:
         for r in self.routes:
             name = r.device.name
             try:
-                await r.device.connect()
-                # a peer can accept the TCP connect and still not answer (frozen, blackholed):
-                # every device must answer one read before any is written, so a dead one
-                # releases the whole batch instead of leaving it half applied
-                await r.device.read(sorted(r.points)[:1])
+                await self._probe(r)
                 self._sources.update(f"device:{name}", None, "source")
             except Exception as err:
                 reachable = False
@@ -505,39 +541,87 @@ class Cycle:
                 self._sources.update(f"device:{name}", f"unreachable: {err}", "source")
         health = CycleHealth(health.mpc_ok, health.previous_plan_valid, health.rules_ok,
                              devices_reachable=reachable, detail=health.detail)
-        decision = self.ladder.step(health)
-        res.level, res.reason = decision.level.value, decision.reason
-        if not decision.writes or not res.values:
+        level, reason = self.ladder.decide(health)
+        if level is Level.RELEASE or not res.values:
+            if reachable:
+                await self._release(res)
+            self._commit(res, Level.RELEASE if not res.values else level, reason)
             return
-        batch = []
+        setpoints, finals = [], []
         for r in self.routes:
             vals = {p: v for p, v in res.values.items() if p in r.points}
-            if "heartbeat" in vals:
-                vals["heartbeat"] = int(vals["heartbeat"]) % r.heartbeat_mod
+            lease = {p: vals.pop(p) for p in LEASE_POINTS if p in vals}
+            if "heartbeat" in lease:
+                lease["heartbeat"] = int(lease["heartbeat"]) % r.heartbeat_mod
+            if SUPERVISOR_POINT in r.points:
+                lease[SUPERVISOR_POINT] = True
             if vals:
-                batch.append((r.device, vals))
-        self._journal_call("begin", res.cycle_id, res.t0_utc, [d.name for d, _ in batch],
-                           res.values)
-        written_any = False
+                setpoints.append((r.device, vals))
+            if lease:
+                finals.append((r.device, lease))
+        self._journal_call("begin", res.cycle_id, res.t0_utc,
+                           [d.name for d, _ in setpoints or finals], res.values)
+        accepted = await self._write_batch(res, setpoints)
+        refused = dict(res.refused)
+        if not refused:
+            accepted |= await self._write_batch(res, finals, lease=True)
+        elif finals:
+            res.lease_withheld = True
+            await self._release(res)
+        prev = dict(self.last_written or {})
+        prev.update({p: v for p, v in res.values.items() if p in accepted})
+        self.last_written = prev
+        if res.refused:
+            causes = "; ".join(f"{k}: {v}" for k, v in res.refused.items())
+            what = "lease not written" if refused else "setpoints verified, lease refused"
+            self._commit(res, Level.RELEASE, f"write refused ({what}): {causes}")
+        else:
+            self._commit(res, level, reason)
+
+    async def _write_batch(self, res: CycleResult, batch, lease: bool = False) -> set[str]:
+        """Write each (device, values); per-point causes of anything refused or unverified go to
+        ``res.refused`` (``device.point``). Returns the points every device accepted."""
+        accepted: set[str] = set()
         for device, vals in batch:
             name = device.name
             try:
                 wr = await device.write(vals)
             except Exception as err:
                 res.device_errors[name] = f"{type(err).__name__}: {err}"
+                res.refused[name] = f"write failed: {type(err).__name__}: {err}"
                 self._sources.update(f"device:{name}", f"unreachable: write failed: {err}",
                                      "source")
                 continue
-            self._journal_call("written", name)
-            written_any = True
-            res.written[name] = {s.point: s for s in wr.statuses}
-            res.verified[name] = bool(wr.verified)
-            bad = [s.error or s.point for s in wr.statuses if not s.ok]
+            if not lease:
+                self._journal_call("written", name)
+            res.written.setdefault(name, {}).update({s.point: s for s in wr.statuses})
+            res.verified[name] = res.verified.get(name, True) and bool(wr.verified)
+            bad = {s.point: s.error or "refused" for s in wr.statuses if not s.ok}
             if not wr.verified and not bad:
-                bad = ["read-back mismatch"]
-            self._sources.update(f"write:{name}", "; ".join(bad) if bad else None, "write")
-        if written_any:
-            self.last_written = dict(res.values)
+                bad = {"*": "read-back not verified"}
+            for point, cause in bad.items():
+                res.refused[f"{name}.{point}"] = cause
+            accepted |= {s.point for s in wr.statuses if s.ok}
+            self._sources.update(f"write:{name}", "; ".join(bad.values()) if bad else None,
+                                 "write")
+        return accepted
+
+    async def _release(self, res: CycleResult) -> None:
+        """Write ``supervisor_enable`` false to every device whose map has it (best effort: the
+        lease runs out anyway)."""
+        for r in self.routes:
+            if SUPERVISOR_POINT not in r.points:
+                continue
+            try:
+                wr = await r.device.write({SUPERVISOR_POINT: False})
+                res.written.setdefault(r.device.name, {}).update(
+                    {s.point: s for s in wr.statuses})
+            except Exception as err:
+                res.device_errors.setdefault(r.device.name, f"{type(err).__name__}: {err}")
+
+    def _commit(self, res: CycleResult, level: Level, reason: str) -> None:
+        decision = self.ladder.commit(level, reason)
+        res.level, res.reason = decision.level.value, decision.reason
 
     async def _record(self, res: CycleResult) -> None:
         if self.options.dry_run or self.audit is None:

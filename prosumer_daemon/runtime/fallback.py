@@ -6,9 +6,12 @@ covering now, while its lease is valid) → ``rules`` (the rule-based baseline c
 PLC's own watchdog takes over with its local control). Unreachable devices mean ``release``
 whatever else worked, since nothing can be written.
 
-``FallbackLadder.step(CycleHealth)`` picks the level for one cycle. A change of level is logged
-once (structlog ``event="fallback"``, ``from_level``, ``to_level``, ``reason``; warning when
-degrading, info when recovering), never while the level stays the same. Touches: structlog only.
+``FallbackLadder.step(CycleHealth)`` picks the level for one cycle; ``decide`` picks it without
+remembering and ``commit`` records a level found later in the cycle (a write the devices refused
+turns an ``mpc`` cycle into ``release``), so a cycle logs at most one transition. A change of
+level is logged once (structlog ``event="fallback"``, ``from_level``, ``to_level``, ``reason``;
+warning when degrading, info when recovering), never while the level stays the same.
+Touches: structlog only.
 """
 
 from __future__ import annotations
@@ -82,9 +85,19 @@ class FallbackLadder:
 
     def step(self, health: CycleHealth) -> Decision:
         """Choose this cycle's level; log only if it changed."""
+        return self.commit(*self.decide(health))
+
+    @staticmethod
+    def decide(health: CycleHealth) -> tuple[Level, str]:
+        """The level for ``health`` and why, with the detail (nothing remembered)."""
         level, reason = choose(health)
         if health.detail and level is not Level.MPC:
             reason = f"{reason} ({health.detail})"
+        return level, reason
+
+    def commit(self, level: Level, reason: str) -> Decision:
+        """Make ``level`` this cycle's level; log only if it changed."""
+        level = Level(level)
         old = self.level
         changed = level is not old
         if changed:

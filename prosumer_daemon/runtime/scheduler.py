@@ -193,7 +193,9 @@ class SimulatedTrigger:
         return asyncio.run(self.serve(cycle, cycles))
 
 
-class _WallClock:
+class WallClock:
+    """The real UTC clock."""
+
     def now_utc(self) -> datetime:
         return datetime.now(UTC)
 
@@ -212,7 +214,7 @@ class CycleScheduler:
             raise ValueError(f"period must be a whole number of seconds dividing an hour: {period}")
         self.period = period
         self.grace_s = float(grace_s)
-        self.clock = clock if clock is not None else _WallClock()
+        self.clock = clock if clock is not None else WallClock()
         self.gate = gate if gate is not None else CycleGate(grace_s=grace_s)
         self._stop: asyncio.Event | None = None
         self._scheduler = None

@@ -269,7 +269,7 @@ def test_audit_store_failure_still_writes_and_reports(site, tmp_path, kind):
     with capture_logs() as logs:
         res = run_cycle(cycle, T0 + STEP)
         res2 = run_cycle(cycle, T0 + 2 * STEP)
-    assert res.writes_ok and (plc.writes, inv.writes) == (n[0] + 2, n[1] + 2)
+    assert res.writes_ok and (plc.writes, inv.writes) == (n[0] + 4, n[1] + 4)  # 2 per cycle
     assert res.audit_ok is False and res2.audit_ok is False
     lost = _events(logs, "source_lost")
     assert [e["source"] for e in lost] == ["audit"] and kind in lost[0]["problem"]

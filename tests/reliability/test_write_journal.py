@@ -116,7 +116,7 @@ def test_half_applied_batch_is_recorded_by_the_next_process(site, tmp_path):
     assert audit.records[1].payload["interrupted_cycle"] == res.interrupted
     assert audit.records[2].payload["interrupted_cycle"] is None
     assert len(_events(logs, "write_batch_interrupted")) == 1
-    assert res.writes_ok and plc.writes == inv.writes == 2  # the whole batch went out again
+    assert res.writes_ok and plc.writes == inv.writes == 4  # whole batch again, lease last
     assert not left.path.exists()
 
 
@@ -150,7 +150,7 @@ def test_failing_journal_never_stops_a_write(site):
     with capture_logs() as logs:
         results = [run(cycle, T0 + k * STEP) for k in range(3)]
     assert all(r.writes_ok and r.level == "mpc" for r in results)
-    assert plc.writes == inv.writes == 3
+    assert plc.writes == inv.writes == 6  # setpoints, then the lease, each cycle
     assert [e["source"] for e in _events(logs, "source_lost")] == ["journal"]  # once
     # an unreadable journal at start-up is flagged: nobody knows what the last batch did
     flag, *records = audit.records
