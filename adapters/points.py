@@ -192,6 +192,10 @@ class PointMap(_Model):
         """A copy with device fields replaced (tests: point a map at a simulator's port)."""
         return self.model_copy(update={"device": self.device.model_copy(update=changes)})
 
+    def without_security(self) -> PointMap:
+        """A copy with security policy None and no credentials (lab and simulated PLCs)."""
+        return self.with_device(security=Security())
+
 
 @dataclass(frozen=True)
 class PointCheck:

@@ -469,8 +469,7 @@ def _log_to(path: Path, level: str = "INFO"):
 
 def _plain_opcua(pm):
     """The example PLC map without security (the simulated PLC offers None)."""
-    return pm.with_device(security=pm.device.security.model_copy(
-        update={"policy": "None", "username_env": None, "password_env": None}))
+    return pm.without_security()
 
 
 def demo_line(res, rec=None) -> str:

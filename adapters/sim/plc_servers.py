@@ -5,9 +5,11 @@ Each listens on 127.0.0.1 behind a ``FaultProxy`` on a free port (``.port``, ``.
 points a client at it) and is an async context manager. Fault hooks: ``freeze()``/``thaw()``
 (stop answering, sockets stay open), ``kill()``/``restart()`` (server process gone: connections
 reset, port refused; the register / variable state survives like a PLC's retained memory),
-``await network(mode)`` (the proxy's pass/latency/blackhole/reset/refuse: the network between
-client and device) and ``override(name, value)`` (the device's own logic pins a value, so a
-read-back differs).
+``reboot()`` (the server restarts: sessions lost, state kept), ``await network(mode)`` (the
+proxy's pass/latency/blackhole/reset/refuse: the network between client and device) and
+``override(name, value)`` (the device's own logic pins a value, so a read-back differs).
+Both behave like real servers, not like the daemon's wishes (per-node or per-request status,
+no rollback, type and unit-id checks): see each class.
 Touches only local sockets and, with ``secure=True``, a temporary PKI folder.
 """
 
@@ -66,6 +68,15 @@ class _SimBase:
         a kill/restart does not rebuild the server (an asyncua address space is ~30 MB)."""
         if self.proxy is not None:
             await self.proxy.stop()
+
+    async def reboot(self) -> None:
+        """The device restarts: connections reset, the server is rebuilt (sessions and
+        subscriptions gone, values kept like retained memory), the port answers again."""
+        await self.proxy.stop()
+        await self._stop()
+        await self._start()
+        self.proxy.thaw()
+        await self.proxy.start(self.proxy.port)
 
     async def restart(self) -> None:
         if not self.running:
@@ -178,8 +189,23 @@ class SimModbusServer(_SimBase):
         device = SimDevice(id=self.map.device.unit_id, simdata=[block], action=self._action)
         self._server = ModbusTcpServer(device, address=("127.0.0.1", self.backend_port),
                                        ignore_missing_devices=not self.gateway)
+        self._answer_only_my_unit(self._server.context)
         await self._server.serve_forever(background=True)
         self.registers = self._server.context.devices[self.map.device.unit_id].block["x"][2]
+
+    def _answer_only_my_unit(self, core) -> None:
+        """pymodbus' SimCore answers an unknown unit id from its device 0; a real device does
+        not. Raise NoSuchIdException instead: the server then answers 0x0B (gateway) or stays
+        silent (``ignore_missing_devices``)."""
+        from pymodbus.exceptions import NoSuchIdException
+
+        unit, lookup = self.map.device.unit_id, core._SimCore__get_device
+
+        def only_mine(device_id: int):
+            if device_id != unit:
+                raise NoSuchIdException(f"unit id {device_id}")
+            return lookup(device_id)
+        core._SimCore__get_device = only_mine
 
     async def _stop(self) -> None:
         self.registers = list(self.registers)
@@ -333,6 +359,8 @@ class SimOpcUaServer(_SimBase):
             for i, wv in enumerate(params.NodesToWrite):
                 name = by_node.get(wv.NodeId)
                 code = self._refusal(name, wv) if name is not None else None
+                if name is None and wv.NodeId not in server.iserver.aspace:
+                    code = "BadNodeIdUnknown"
                 if code is not None:
                     results[i] = ua.StatusCode(getattr(ua.StatusCodes, code))
                 else:

@@ -20,8 +20,7 @@ OTHER = ("urn:other:first", "urn:other:second", "urn:other:third", "urn:other:fo
 
 
 def _plain(pmap):
-    return pmap.with_device(security=pmap.device.security.model_copy(
-        update={"policy": "None", "username_env": None, "password_env": None}))
+    return pmap.without_security()
 
 
 @pytest.mark.asyncio

@@ -69,7 +69,7 @@ def fill_historian(url: str, inputs: pd.DataFrame, base: datetime) -> None:
 def point_yaml(src: Path, dst: Path, **device) -> None:
     doc = yaml.safe_load(src.read_text())
     for k, v in device.items():
-        doc["device"][k] = {**doc["device"][k], **v} if isinstance(v, dict) else v
+        doc["device"][k] = v  # security is replaced whole: policy None takes no certificates
     dst.write_text(yaml.safe_dump(doc, sort_keys=False))
 
 
@@ -107,7 +107,7 @@ class Service:
         self.inv = await stack.enter_async_context(SimModbusServer(mb))
         point_yaml(CONFIG / "points/plc-opcua.example.yaml", self.tmp / "plc.yaml",
                    endpoint=self.plc.endpoint,
-                   security={"policy": "None", "username_env": None, "password_env": None})
+                   security={"policy": "None"})
         point_yaml(CONFIG / "points/inverter-modbus.example.yaml", self.tmp / "inv.yaml",
                    host="127.0.0.1", port=self.inv.port)
         self.config = self.tmp / "daemon.yaml"

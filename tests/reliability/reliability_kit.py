@@ -16,8 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def opcua_map():
     pmap = load_point_map(ROOT / "config/points/plc-opcua.example.yaml")
-    return pmap.with_device(security=pmap.device.security.model_copy(
-        update={"policy": "None", "username_env": None, "password_env": None}))
+    return pmap.without_security()
 
 
 def modbus_map():

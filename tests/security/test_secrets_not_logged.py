@@ -139,8 +139,7 @@ async def _opcua_paths(json_logs, tmp_path) -> None:
     texts += [*_texts(exc.value), repr(dev)]
     await dev.close()
     # 2. a real Basic256Sha256 SignAndEncrypt server: right password works, wrong is refused
-    plain = pmap.with_device(security=pmap.device.security.model_copy(
-        update={"policy": "None", "username_env": None, "password_env": None}))
+    plain = pmap.without_security()
     cert, key = make_certificate(tmp_path / "client", "client", "urn:test:client", True)
     async with SimOpcUaServer(plain, secure=True, pki=tmp_path / "server",
                               users={"daemon": PLC_PW}, trusted=(cert,)) as sim:
