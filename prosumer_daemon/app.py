@@ -812,18 +812,17 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     """The production Cycle from a daemon config (``runtime/daemon_config.py``): SqlHistorian
     and SqlAuditStore from the environment, one OPC UA / Modbus device per point map, the
     forecast table + historian persistence as forecasts, the file channel if configured."""
-    import pandas as pd
-
     from adapters.dso.files import FileChannel
     from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
     from adapters.journal import FileWriteJournal
     from adapters.modbus.device import ModbusDevice
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
-    from prosumer_daemon.errors import DataError
+    from prosumer_daemon.preflight import read_forecast_table
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts, table_scenario
+    from prosumer_daemon.runtime.scheduler import WallClock
     from prosumer_daemon.simulation.experiment import ForecastBuilder
 
     cfg = load_daemon_config(config)
@@ -839,12 +838,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     audit = SqlAuditStore(audit_engine, "prosumer_audit" if a is None else a.table,
                           retention_days=None if a is None else a.retention_days)
     historian = SqlHistorian(engine, mapping)
-    try:
-        table = pd.read_csv(cfg.forecast_table, index_col="time_utc", parse_dates=True)
-        table.index = pd.DatetimeIndex(table.index, tz="UTC") if table.index.tz is None \
-            else table.index.tz_convert("UTC")
-    except (OSError, ValueError, KeyError) as err:
-        raise DataError(f"{cfg.forecast_table}: cannot read the forecast table: {err}") from err
+    table = read_forecast_table(cfg.forecast_table)
     scn = table_scenario(site.timezone)
     builder = ForecastBuilder(site, scn, table, [], None, perfect=False)
     maps = [load_point_map(p) for p in cfg.points]
@@ -864,15 +858,20 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                   options=CycleOptions(site_id=cfg.site_id, solve_deadline_s=cfg.solve_deadline_s,
                                        dry_run=dry_run, cycle_id_suffix=suffix),
                   journal=(FileWriteJournal(cfg.write_journal)
-                           if cfg.write_journal is not None else None))
+                           if cfg.write_journal is not None else None),
+                  clock=WallClock())  # the lease is dated from the real clock, never from t0
     return cycle, cfg
 
 
 def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = None):
-    """One cycle now (or at ``at``); returns the CycleResult."""
+    """One cycle now (or planned for ``at``: a replay of the historian's data; heartbeat and
+    lease still come from the real clock). A dry run first checks every device read-only
+    (``preflight.check_devices``) and returns ``(result, device rows)``; otherwise
+    ``(result, [])``."""
     import asyncio
     from datetime import UTC
 
+    from prosumer_daemon.preflight import check_devices
     from prosumer_daemon.runtime.scheduler import current_slot
 
     t0 = current_slot(at or datetime.now(UTC))
@@ -880,29 +879,46 @@ def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = Non
                             suffix="" if dry_run else f"-once{int(datetime.now(UTC).timestamp())}")
 
     async def go():
+        rows = await check_devices(r.device.map for r in cycle.routes) if dry_run else []
         try:
-            return await cycle.run(t0)
+            return await cycle.run(t0), rows
         finally:
             await cycle.close()
 
     return asyncio.run(go())
 
 
-def once_summary(res) -> str:
-    """What a cycle wrote (or, in a dry run, would write), per device and point."""
+def once_summary(res, device_rows=()) -> str:
+    """What a cycle wrote (or, in a dry run, would write), per device and point: the value read
+    back only where a read-back happened."""
+    from prosumer_daemon.preflight import is_problem
+
     lines = [f"cycle {res.cycle_id}: level {res.level} ({res.reason}); setpoints from "
              f"{res.source or 'nothing'}" + (" — DRY RUN, nothing written" if res.dry_run else "")]
+    for row in device_rows:
+        if is_problem(row):
+            lines.append(f"  device {row.device} {row.point} ({row.address}): {row.status}")
+    if device_rows and not any(is_problem(r) for r in device_rows):
+        lines.append(f"  devices: every mapped point verified ({len(device_rows)} points)")
     for k, v in res.degraded.items():
         lines.append(f"  degraded {k}: {v}")
     for a in res.adjustments:
         lines.append(f"  guard: {a}")
     for name, v in sorted(res.values.items()):
-        got = [f"{d}: {'ok' if s[name].ok else s[name].error} (read back {s[name].value})"
-               for d, s in res.written.items() if name in s]
-        lines.append(f"  {name:<22} {v!s:>12}  " + ("; ".join(got) if got else
-                                                    ("would write" if res.dry_run else "")))
+        got = []
+        for d, st in res.written.items():
+            if name in st:
+                s = st[name]
+                back = "" if s.value is None else f" (read back {s.value})"
+                got.append(f"{d}: {'ok' if s.ok else s.error}{back}")
+        if not got:
+            got = ["would write" if res.dry_run else "not written"]
+        lines.append(f"  {name:<22} {v!s:>12}  " + "; ".join(got))
     for d, e in res.device_errors.items():
         lines.append(f"  device {d}: {e}")
+    if res.lease_withheld:
+        lines.append("  heartbeat and lease NOT written: a setpoint was refused "
+                     "(the PLCs take over when the lease runs out)")
     lines.append("  timings " + ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in
                                           res.timings_s.items()))
     return "\n".join(lines)

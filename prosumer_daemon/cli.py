@@ -332,14 +332,32 @@ def once(
     dry_run: bool = typer.Option(False, "--dry-run", help="write nothing: print what it would"),
     at: str | None = typer.Option(None, help="cycle time (ISO, with offset); default now"),
 ) -> None:
-    """Run one cycle now and print what it wrote (or, with --dry-run, would write)."""
+    """Run one cycle now and print what it wrote and read back (or, with --dry-run, check
+    every device read-only and print what it would write). Exit 1 when a device check failed
+    or (not dry) a write was refused."""
     from prosumer_daemon import app as root
+    from prosumer_daemon.preflight import is_problem
 
     try:
-        res = root.once(config, dry_run=dry_run, at=parse_utc(at) if at else None)
+        res, rows = root.once(config, dry_run=dry_run, at=parse_utc(at) if at else None)
     except ProsumerError as err:
         _fail(err)
-    typer.echo(root.once_summary(res))
+    typer.echo(root.once_summary(res, rows))
+    if any(is_problem(r) for r in rows) or (not dry_run and not res.writes_ok):
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def check(
+    config: Path = typer.Option(..., help="daemon YAML (see deploy/daemon.example.yaml)"),
+) -> None:
+    """Pre-flight, read-only: validate every file, read the historian, connect to every device
+    and verify every mapped point; print one table; exit 1 on any problem."""
+    from prosumer_daemon.preflight import is_problem, preflight, table
+
+    rows = preflight(config)
+    typer.echo(table(rows))
+    raise typer.Exit(code=1 if any(is_problem(r) for r in rows) else 0)
 
 
 @app.command()

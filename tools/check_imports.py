@@ -1,5 +1,6 @@
 """Architecture check: ``prosumer_daemon`` may import ``adapters`` only in its composition root
-(``prosumer_daemon/app.py``). Parses every module's AST (no imports are executed).
+(``prosumer_daemon/app.py`` and the pre-flight check ``prosumer_daemon/preflight.py``, which
+builds the same adapters read-only). Parses every module's AST (no imports are executed).
 
 Usage: python tools/check_imports.py [ROOT]   (exit 1 and one line per offence on failure)
 """
@@ -10,7 +11,7 @@ import ast
 import sys
 from pathlib import Path
 
-ALLOWED = {Path("prosumer_daemon/app.py")}
+ALLOWED = {Path("prosumer_daemon/app.py"), Path("prosumer_daemon/preflight.py")}
 
 
 def offences(root: Path) -> list[str]:
@@ -28,7 +29,8 @@ def offences(root: Path) -> list[str]:
                 names = [node.module]
             for name in names:
                 if name == "adapters" or name.startswith("adapters."):
-                    found.append(f"{rel}:{node.lineno}: imports {name} (only app.py may)")
+                    found.append(f"{rel}:{node.lineno}: imports {name} "
+                                 "(only app.py and preflight.py may)")
     return found
 
 
@@ -38,7 +40,7 @@ def main(argv: list[str]) -> int:
     for line in bad:
         print(line)
     if not bad:
-        print("import boundary OK: prosumer_daemon imports adapters only in app.py")
+        print("import boundary OK: prosumer_daemon imports adapters only in app.py, preflight.py")
     return 1 if bad else 0
 
 

@@ -100,10 +100,11 @@ class Service:
         self.sock.setblocking(False)
         self.datagrams: list[str] = []
 
-    async def start(self, stack) -> None:
+    async def start(self, stack, **plc) -> None:
+        """``plc``: options of the simulated PLC (e.g. ``plc_types``: its program differs)."""
         opc = root._plain_opcua(load_point_map(CONFIG / "points/plc-opcua.example.yaml"))
         mb = load_point_map(CONFIG / "points/inverter-modbus.example.yaml")
-        self.plc = await stack.enter_async_context(SimOpcUaServer(opc))
+        self.plc = await stack.enter_async_context(SimOpcUaServer(opc, **plc))
         self.inv = await stack.enter_async_context(SimModbusServer(mb))
         point_yaml(CONFIG / "points/plc-opcua.example.yaml", self.tmp / "plc.yaml",
                    endpoint=self.plc.endpoint,
@@ -238,3 +239,105 @@ def test_serve_hot_reload_keeps_last_good_config(tmp_path, monkeypatch, capfd):
     assert rel["changed"] == ["bands"] and rel["structural"] is False
     heat = [sum(p["setpoints"]["phi_sh_kw"].values()) for p in payloads]
     assert heat[2] > heat[1] + 0.5, heat  # rooms at ~22 °C, band now ≥ 24 °C: heat up
+
+
+# --- check, once: the operator's commands against the same set-up ------------------------------
+
+
+def cli(*args: str):
+    from typer.testing import CliRunner
+
+    from prosumer_daemon.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def test_check_prints_the_table_and_passes_on_a_correct_setup(tmp_path, monkeypatch):
+    svc = Service(tmp_path, monkeypatch)
+
+    async def body(stack):
+        await svc.start(stack)
+        return await asyncio.to_thread(cli, "check", "--config", str(svc.config))
+
+    out = run(body)
+    assert out.exit_code == 0, out.output
+    lines = out.stdout.splitlines()
+    assert lines[0].split() == ["device", "point", "address/node", "type", "value", "unit",
+                                "status"]
+    assert lines[-1] == "all checks passed"
+    plc = [ln for ln in lines if ln.startswith("plc1 ")]
+    assert len(plc) == 12  # every mapped point, read-only ones included
+    assert any("p_sh_kw" in ln and "ns=2;s=MAIN.stSupervisor.fPSh" in ln and "REAL" in ln
+               for ln in plc)
+    assert sum(ln.startswith("inverters ") for ln in lines) == 9
+    assert sum(ln.startswith("historian ") for ln in lines) == 7
+    assert svc.plc.write_counts == {} and svc.inv.write_counts == {}  # read-only
+    assert not (tmp_path / "audit.sqlite").exists()
+
+
+def test_check_names_the_point_whose_plc_type_differs(tmp_path, monkeypatch):
+    svc = Service(tmp_path, monkeypatch)
+
+    async def body(stack):
+        await svc.start(stack, plc_types={"p_sh_kw": "LREAL"})
+        return await asyncio.to_thread(cli, "check", "--config", str(svc.config))
+
+    out = run(body)
+    assert out.exit_code == 1
+    bad = [ln for ln in out.stdout.splitlines() if "map says" in ln]
+    assert len(bad) == 1 and bad[0].startswith("plc1 ") and "p_sh_kw" in bad[0]
+    assert "PLC node MAIN.stSupervisor.fPSh is Double (LREAL), map says REAL" in bad[0]
+    assert out.stdout.splitlines()[-1] == "1 problem(s)"
+
+
+def test_once_dry_run_checks_devices_and_writes_nothing(tmp_path, monkeypatch):
+    svc = Service(tmp_path, monkeypatch)
+
+    async def body(stack):
+        await svc.start(stack)
+        return await asyncio.to_thread(cli, "once", "--config", str(svc.config), "--dry-run")
+
+    dry = run(body)
+    assert dry.exit_code == 0, dry.output
+    assert "DRY RUN, nothing written" in dry.output
+    assert "devices: every mapped point verified (21 points)" in dry.output
+    assert "read back" not in dry.output and "would write" in dry.output
+    assert svc.plc.write_counts == {} and svc.inv.write_counts == {}
+
+
+def test_once_at_a_past_time_writes_a_lease_from_the_real_clock(tmp_path, monkeypatch):
+    svc = Service(tmp_path, monkeypatch)
+    past = svc.base - timedelta(minutes=30)  # the forecast table starts 1 h back
+
+    async def body(stack):
+        await svc.start(stack)
+        return await asyncio.to_thread(cli, "once", "--config", str(svc.config), "--at",
+                                       f"{past:%Y-%m-%dT%H:%M:%SZ}")
+
+    out = run(body)
+    assert out.exit_code == 0, out.output
+    assert svc.plc.values["valid_until_epoch_s"] > datetime.now(UTC).timestamp()
+    assert svc.inv.get("valid_until_epoch_s") > datetime.now(UTC).timestamp()
+    hb = next(ln for ln in out.output.splitlines() if ln.strip().startswith("heartbeat"))
+    assert "plc1: ok (read back 1.0)" in hb and "inverters: ok (read back 1.0)" in hb
+
+
+def test_once_prints_read_back_only_where_it_was_read(tmp_path, monkeypatch):
+    svc = Service(tmp_path, monkeypatch)
+
+    async def body(stack):
+        await svc.start(stack)
+        svc.plc.refuse("p_dhw_kw", "BadOutOfRange")
+        return await asyncio.to_thread(cli, "once", "--config", str(svc.config))
+
+    out = run(body)
+    assert out.exit_code == 1, out.output
+    lines = out.output[out.output.index("cycle test-site"):].splitlines()
+    refused = next(ln for ln in lines if ln.strip().startswith("p_dhw_kw"))
+    assert "plc1: p_dhw_kw: write BadOutOfRange" in refused and "read back" not in refused
+    assert "level release" in lines[0] and "plc1.p_dhw_kw" in lines[0]
+    assert "heartbeat and lease NOT written" in out.output
+    hb = next(ln for ln in lines if ln.strip().startswith("heartbeat"))
+    assert hb.rstrip().endswith("not written") and svc.plc.values["heartbeat"] == 0
+    sh = next(ln for ln in lines if ln.strip().startswith("p_sh_kw"))
+    assert "plc1: ok (read back" in sh  # the others were written and read back

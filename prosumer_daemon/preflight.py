@@ -1,0 +1,205 @@
+"""``prosumer-daemon check --config DAEMON.yaml``: the read-only pre-flight of a deployment.
+
+Validates every file the daemon reads (daemon config, site, historian mapping, point maps, EV
+schedule, forecast table), reads the newest sample of every controller signal from the
+historian, and connects to every field device **read-only** to verify every mapped point
+against the device (OPC UA: node, DataType, ValueRank, access; Modbus: registers readable on the
+unit id). Nothing is written anywhere. The result is one table (device, point, address/node,
+type, value, unit, status) and a problem count; ``check`` exits non-zero on any problem.
+
+Part of the composition root (it builds the real adapters, like ``app.py``; the import check
+allows both). ``once --dry-run`` runs the same device checks before its dry cycle.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Iterable
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+from adapters.errors import MapMismatch
+from adapters.points import PointCheck, PointMap, load_point_map
+from prosumer_daemon.errors import ProsumerError
+
+FORECAST_COLUMNS = ("t_amb_c", "ghi_w_per_m2", "ci_g_per_kwh")
+
+
+def read_forecast_table(path: Path):
+    """The forecast table (``time_utc`` index in UTC, the weather and carbon columns)."""
+    import pandas as pd
+
+    from prosumer_daemon.errors import DataError
+
+    try:
+        table = pd.read_csv(path, index_col="time_utc", parse_dates=True)
+        table.index = pd.DatetimeIndex(table.index, tz="UTC") if table.index.tz is None \
+            else table.index.tz_convert("UTC")
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DataError(f"{path}: cannot read the forecast table: {err}") from err
+    return table
+
+
+def _file_row(what: str, path: Path | str, status: str = "ok", value=None) -> PointCheck:
+    return PointCheck("file", what, str(path), "", value, "", status)
+
+
+def _problem(err: BaseException) -> str:
+    return " ".join(str(err).split()) or type(err).__name__
+
+
+def check_forecast_table(path: Path, now_utc: datetime) -> PointCheck:
+    import numpy as np
+
+    try:
+        table = read_forecast_table(path)
+    except ProsumerError as err:
+        return _file_row("forecast_table", path, _problem(err))
+    missing = [c for c in FORECAST_COLUMNS if c not in table.columns]
+    if missing:
+        return _file_row("forecast_table", path, f"missing column(s) {', '.join(missing)} "
+                         f"(has {', '.join(map(str, table.columns))})")
+    if table.empty:
+        return _file_row("forecast_table", path, "no rows")
+    bad = [c for c in FORECAST_COLUMNS if not np.isfinite(table[c].to_numpy(float)).all()]
+    if bad:
+        return _file_row("forecast_table", path, f"non-finite values in {', '.join(bad)}")
+    end = table.index.max().to_pydatetime()
+    span = f"{table.index.min():%Y-%m-%dT%H:%MZ} … {end:%Y-%m-%dT%H:%MZ}"
+    if end < now_utc + timedelta(hours=24):
+        return _file_row("forecast_table", path, f"ends {end:%Y-%m-%dT%H:%MZ}: the next 24 h "
+                         "are not covered (is the forecast job running?)", span)
+    return _file_row("forecast_table", path, "ok", span)
+
+
+async def check_devices(maps: Iterable[PointMap]) -> list[PointCheck]:
+    """Connect read-only to each device and verify its points (one row per point; a device that
+    cannot be reached is one row)."""
+    from adapters.modbus.device import ModbusDevice
+    from adapters.opcua.device import OpcUaDevice
+
+    rows: list[PointCheck] = []
+    for pm in maps:
+        dev = OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm)
+        where = pm.device.endpoint or f"{pm.device.host}:{pm.device.port} unit {pm.device.unit_id}"
+        try:
+            rows += await dev.inspect()
+        except MapMismatch as err:  # e.g. the namespace is not on the server
+            rows += [PointCheck(pm.device.name, "(device)", where, "", None, "", p)
+                     for p in err.problems]
+        except Exception as err:
+            rows.append(PointCheck(pm.device.name, "(device)", where, "", None, "",
+                                   f"cannot connect: {type(err).__name__}: {_problem(err)}"))
+        finally:
+            with contextlib.suppress(Exception):  # closing is best effort
+                await dev.close()
+    return rows
+
+
+def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
+    """The newest sample of every signal the cycle reads (one SELECT per table; read-only)."""
+    from adapters.historian_sql import SqlHistorian, engine_from_env, load_mapping
+
+    mapping = load_mapping(cfg.historian)
+    c = mapping.connection
+    try:
+        engine = engine_from_env(c.url, url_env=c.url_env, password_env=c.password_env,
+                                 credentials_env=c.credentials_env,
+                                 connect_timeout_s=c.connect_timeout_s)
+    except ProsumerError as err:
+        return [PointCheck("historian", "(connection)", "", "", None, "", _problem(err))]
+    url = engine.url
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") \
+            and not Path(url.database).exists():
+        return [PointCheck("historian", "(connection)", url.render_as_string(True), "", None, "",
+                           f"database file {url.database} does not exist")]
+    signals = ([f"t_room_c.{r}" for r in site.room_names]
+               + ["t_dhw_c", "soc_bat_pct", "soc_ev_pct", "ev_connected"])
+    hist = SqlHistorian(engine, mapping)
+    try:
+        samples = hist.latest(signals, now_utc)
+    finally:
+        engine.dispose()
+    rows = []
+    for name, s in samples.items():
+        sig = mapping.signals.get(name)
+        where = "" if sig is None else f"{sig.table}:{sig.tag or sig.column}"
+        when = "" if s.t_utc is None else f" at {s.t_utc:%Y-%m-%dT%H:%MZ}"
+        rows.append(PointCheck("historian", name, where, "", s.value,
+                               "" if sig is None else (sig.unit or ""),
+                               f"ok{when}" if s.ok else s.problem))
+    return rows
+
+
+def preflight(config: str | Path, now_utc: datetime | None = None) -> list[PointCheck]:
+    """Every row of ``check`` (files, historian, devices); rows whose status does not start
+    with "ok" are problems."""
+    from prosumer_daemon.app import load_site
+    from prosumer_daemon.runtime.daemon_config import load_daemon_config
+    from prosumer_daemon.runtime.forecast_source import EvSchedule
+
+    now_utc = now_utc or datetime.now(UTC)
+    try:
+        cfg = load_daemon_config(config)
+    except ProsumerError as err:
+        return [_file_row("daemon config", config, _problem(err))]
+    rows = [_file_row("daemon config", config)]
+    site = None
+    try:
+        site = load_site(cfg.site)
+        rows.append(_file_row("site", cfg.site))
+    except ProsumerError as err:
+        rows.append(_file_row("site", cfg.site, _problem(err)))
+    from adapters.historian_sql import load_mapping
+
+    try:
+        load_mapping(cfg.historian)
+        rows.append(_file_row("historian mapping", cfg.historian))
+        mapping_ok = True
+    except ProsumerError as err:
+        rows.append(_file_row("historian mapping", cfg.historian, _problem(err)))
+        mapping_ok = False
+    maps = []
+    for p in cfg.points:
+        try:
+            maps.append(load_point_map(p))
+            rows.append(_file_row("point map", p))
+        except ProsumerError as err:
+            rows.append(_file_row("point map", p, _problem(err)))
+    if cfg.ev_schedule is not None:
+        ev = EvSchedule(cfg.ev_schedule)
+        sessions = ev.sessions()
+        rows.append(_file_row("ev_schedule", cfg.ev_schedule, ev.last_error or "ok",
+                              f"{len(sessions)} sessions"))
+    rows.append(check_forecast_table(cfg.forecast_table, now_utc))
+    if site is not None and mapping_ok:
+        rows += check_historian(cfg, site, now_utc)
+    rows += asyncio.run(check_devices(maps))
+    return rows
+
+
+def is_problem(row: PointCheck) -> bool:
+    return not row.status.startswith("ok")
+
+
+def table(rows: list[PointCheck]) -> str:
+    """The rows as a fixed-width text table with a problem count."""
+    head = ("device", "point", "address/node", "type", "value", "unit", "status")
+
+    def value(v) -> str:
+        if v is None:
+            return "—"
+        return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+    body = [(r.device, r.point, r.address, r.type, value(r.value), r.unit, r.status)
+            for r in rows]
+    widths = [min(max(len(h), *(len(b[i]) for b in body)) if body else len(h), 48)
+              for i, h in enumerate(head[:-1])]
+    lines = ["  ".join(h.ljust(w) for h, w in zip(head[:-1], widths, strict=True)) + "  status"]
+    for b in body:
+        lines.append("  ".join(c[:w].ljust(w) for c, w in zip(b[:-1], widths, strict=True))
+                     + "  " + b[-1])
+    n = sum(is_problem(r) for r in rows)
+    lines.append(f"{n} problem(s)" if n else "all checks passed")
+    return "\n".join(lines)
