@@ -510,7 +510,9 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     (the daemon's historian engine cannot connect / every query waits up to 1.5 × the read
     deadline, answered when the fault ends),
     ``net_<latency|reset|refuse>:<plc|inverter>`` and ``net_ok:<device>`` (the device's fault
-    proxy; latency: 0.6 × its time-out each way), ``clock_jump`` (the cycle
+    proxy; latency: 0.6 × its time-out each way), ``refuse:<device>:<point>:<reason>`` and
+    ``refuse_ok:<device>`` (the simulated device refuses writes to one point: an OPC UA status
+    name or a Modbus exception code), ``clock_jump`` (the cycle
     clock skips one slot; the plant runs that slot on local control) and ``kill_daemon`` (the
     process dies mid write batch and a new one starts). ``observe`` (chaos mode):
     called with ``("limits", point maps)`` once and ``("cycle", event dict)`` after each cycle;
@@ -719,6 +721,11 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                     done = actions[a]()
                     if asyncio.iscoroutine(done):
                         await done
+                elif a.startswith("refuse"):  # one device refuses one setpoint
+                    dev, _, how = a.partition(":")[2].partition(":")
+                    point, _, reason = how.partition(":")
+                    sims[dev].accept() if a.startswith("refuse_ok") else sims[dev].refuse(
+                        point, int(reason) if reason.isdigit() else reason)
                 elif a.startswith("net_"):  # the fault proxy in front of one device
                     mode, _, dev = a.removeprefix("net_").partition(":")
                     sim = sims[dev]
@@ -737,6 +744,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             write_measurements(engine, mapping, chaos.filter_rows(plant_link.measurement_rows(
                 t0, meas, row_in["t_amb_c"], row_in["ghi_w_per_m2"])))
             crash, killed = None, False
+            seen = {k: (sim.refused_writes, sim.write_counts.get("heartbeat", 0))
+                    for k, sim in sims.items()}
             try:
                 res, killed = await run_cycle(t0)
             except Exception as err:
@@ -748,6 +757,10 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                 ev = chaos.event(idx, t0, res, crash)
                 if killed:
                     ev.update(killed=True, cycle_id=cycle_id_for(t0, "demo-site"))
+                refusals = sum(sim.refused_writes - seen[k][0] for k, sim in sims.items())
+                beats = sum(sim.write_counts.get("heartbeat", 0) - seen[k][1]
+                            for k, sim in sims.items())
+                ev.update(device_refusals=refusals, hb_with_refusal=bool(refusals and beats))
                 observe("cycle", ev)
             if res is None:
                 res = _CrashedCycle(t0, "killed" if killed else "crash")

@@ -25,4 +25,5 @@ def test_checker_catches_an_offence(tmp_path):
     (tmp_path / "prosumer_daemon" / "app.py").write_text("import adapters.opcua\n")
     (pkg / "cycle.py").write_text("from adapters.modbus import client\n")
     assert _checker().offences(tmp_path) == [
-        "prosumer_daemon/runtime/cycle.py:1: imports adapters.modbus (only app.py may)"]
+        "prosumer_daemon/runtime/cycle.py:1: imports adapters.modbus "
+        "(only app.py and preflight.py may)"]

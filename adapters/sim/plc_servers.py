@@ -134,6 +134,7 @@ class SimModbusServer(_SimBase):
         self.missing = frozenset(missing)
         self.refusals: dict[str, int] = {}  # point → Modbus exception code for writes
         self.write_counts: dict[str, int] = {}  # accepted writes per point
+        self.refused_writes = 0  # writes (nodes; Modbus: requests) answered with an error
         self._read_only = {a for p in point_map.points.values() if not p.writable
                            for a in range(p.address, p.address + p.n_registers)}
         self._server = None
@@ -160,14 +161,16 @@ class SimModbusServer(_SimBase):
         from pymodbus.constants import ExcCodes
 
         span = set(range(address, address + count))
-        if span & self.missing:
-            return ExcCodes.ILLEGAL_ADDRESS
+        refusal = None
+        if span & self.missing or set_values is not None and span & self._read_only:
+            refusal = ExcCodes.ILLEGAL_ADDRESS
+        elif set_values is not None:
+            refusal = next((ExcCodes(code) for name, code in self.refusals.items()
+                            if self._touches(name, address, count)), None)
+        if refusal is not None:
+            self.refused_writes += set_values is not None
+            return refusal
         if set_values is not None:
-            if span & self._read_only:
-                return ExcCodes.ILLEGAL_ADDRESS
-            for name, code in self.refusals.items():
-                if self._touches(name, address, count):
-                    return ExcCodes(code)
             for name in self.map.points:
                 if self._touches(name, address, count):
                     self.write_counts[name] = self.write_counts.get(name, 0) + 1
@@ -293,6 +296,7 @@ class SimOpcUaServer(_SimBase):
         self.plc_limits = dict(plc_limits or {})
         self.refusals: dict[str, str] = {}  # node name → StatusCode name answered to writes
         self.write_counts: dict[str, int] = {}  # accepted writes per point
+        self.refused_writes = 0  # writes (nodes; Modbus: requests) answered with an error
         self.other_namespaces = other_namespaces
         self.secure = secure
         self.pki = pki
@@ -363,6 +367,7 @@ class SimOpcUaServer(_SimBase):
                     code = "BadNodeIdUnknown"
                 if code is not None:
                     results[i] = ua.StatusCode(getattr(ua.StatusCodes, code))
+                    self.refused_writes += 1
                 else:
                     passed.append(i)
             if passed:
@@ -374,6 +379,8 @@ class SimOpcUaServer(_SimBase):
                     name = by_node.get(params.NodesToWrite[i].NodeId)
                     if name is not None and code.is_good():
                         self.write_counts[name] = self.write_counts.get(name, 0) + 1
+                    elif not code.is_good():
+                        self.refused_writes += 1
             return results
         return checked
 

@@ -42,11 +42,19 @@ FAULT_CLASSES: dict[str, tuple[int, int]] = {
     "clock_jump": (1, 1),          # the cycle clock skips one slot (no cycle for it)
     "daemon_kill": (1, 1),         # the process dies mid write batch (PLC written, inverter
                                    # not) and a new one starts: the batch must be flagged
+    "device_refuses_point": (1, 3),  # one device refuses writes to one setpoint (random point,
+                                   # random reason): no heartbeat/lease may be written
 }
 DEVICES = ("plc", "inverter")  # the simulated servers behind a fault proxy
 STATE_SIGNALS = ("t_room_c.272", "t_room_c.273", "t_room_c.274", "t_dhw_c", "soc_bat_pct",
                  "soc_ev_pct", "ev_connected")
 LEVELS = ("mpc", "previous_plan", "rules", "release")
+# device_refuses_point: the setpoints each simulated device may refuse, and how it says no
+REFUSABLE = {"plc": ("phi_sh_272_kw", "phi_sh_273_kw", "phi_sh_274_kw", "p_sh_kw", "dhw_on",
+                     "p_dhw_kw"),
+             "inverter": ("p_bat_kw", "p_ev_kw", "p_pv_limit_kw")}
+REFUSALS = {"plc": ("BadTypeMismatch", "BadNodeIdUnknown", "BadOutOfRange", "BadNotWritable"),
+            "inverter": ("2", "3", "4")}  # Modbus exceptions 0x02, 0x03, 0x04
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,9 @@ def make_schedule(n_cycles: int, seed: int, *, warmup: int = 2, max_gap: int = 6
             return rng.choice(STATE_SIGNALS)
         if kind.startswith("net_"):
             return rng.choice(DEVICES)
+        if kind == "device_refuses_point":
+            dev = rng.choice(DEVICES)
+            return f"{dev}:{rng.choice(REFUSABLE[dev])}:{rng.choice(REFUSALS[dev])}"
         return ""
 
     for kind in first:  # coverage round: every class once, short, one clean cycle after
@@ -110,7 +121,10 @@ def fault_actions(schedule: Sequence[Fault]) -> dict[int, list[str]]:
             "historian_down": "historian_ok", "historian_slow": "historian_ok"}
     out: dict[int, list[str]] = {}
     for f in schedule:
-        if f.kind.startswith(("signal_", "net_")):
+        if f.kind == "device_refuses_point":  # target: device:point:reason
+            out.setdefault(f.start, []).append(f"refuse:{f.target}")
+            out.setdefault(f.end, []).insert(0, f"refuse_ok:{f.target.partition(':')[0]}")
+        elif f.kind.startswith(("signal_", "net_")):
             family = f.kind.partition("_")[0]
             out.setdefault(f.start, []).append(f"{f.kind}:{f.target}")
             out.setdefault(f.end, []).insert(0, f"{family}_ok:{f.target}")
@@ -173,8 +187,9 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
                  audit_payloads: Mapping[str, Mapping], limits: Mapping, *,
                  rss_mb: Sequence[float], memory_from: int = 100, step_s: float = 900.0) -> dict:
     """The soak figures from per-cycle ``events`` (``i``, ``t0`` epoch s, ``cycle_id``,
-    ``level``, ``audit_ok``, ``written`` device → point → value, ``crash``) and the audit
-    payloads present at the end (cycle id → payload)."""
+    ``level``, ``audit_ok``, ``written`` device → point → value, ``crash``; the devices' own
+    ``device_refusals`` and ``hb_with_refusal``) and the audit payloads present at the end
+    (cycle id → payload)."""
     crashes = [e for e in events if e.get("crash")]
     unsafe = []
     undecided = []
@@ -240,6 +255,10 @@ def soak_metrics(events: Sequence[Mapping], schedule: Sequence[Fault],
         "audit_appends_refused": sum(e.get("audit_ok") is False for e in events),
         "audit_rows_stored_late": refused_then_stored,
         "killed_mid_write": killed,
+        # cycles in which a device took a heartbeat while it or another refused a setpoint of
+        # the same cycle (counted on the devices, not from the daemon's records): goal 0
+        "heartbeat_with_refused_setpoint": sum(bool(e.get("hb_with_refusal")) for e in events),
+        "device_refusals": sum(int(e.get("device_refusals") or 0) for e in events),
         "interrupted_unflagged": len(unflagged),
         "interrupted_unflagged_cycles": unflagged[:20],
         "fallbacks": dict(sorted(fallbacks.items())),

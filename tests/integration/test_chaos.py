@@ -32,6 +32,8 @@ def test_chaos_soak_meets_goals(soak):
     assert m["undecided_cycles"] == 0
     assert m["audit_rows_lost"] == 0, m["audit_rows_lost_cycles"]
     assert m["killed_mid_write"] >= 1 and m["interrupted_unflagged"] == 0
+    # a refused setpoint never goes with a heartbeat (counted on the simulated devices)
+    assert m["device_refusals"] >= 1 and m["heartbeat_with_refused_setpoint"] == 0
     # the injected disk-full cycles were refused; their rows are either kept and re-appended
     # once the store is back (stored late) or counted as not written — nothing else is missing
     assert m["audit_appends_refused"] >= 2  # disk full and read-only
@@ -62,6 +64,10 @@ def test_chaos_each_fault_class_has_its_effect(soak):
         assert trace in problems, trace
     assert "forecast deadline of 2 s passed" in reasons  # slow history reads, too
     assert "outside" in problems or "not a boolean" in problems  # out of range
+    # a device refused one point: that cycle released with the point named, lease withheld
+    refused = [p for p in payloads if p.get("refused")]
+    assert refused and all(p["fallback_level"] == "release" and p["lease_withheld"]
+                           and "write refused" in p["reason"] for p in refused)
     # clock jump: one slot without a cycle, so the cycle times skip 30 min once
     times = [p["t0_utc"] for p in payloads]
     assert len(set(times)) == len(times)
