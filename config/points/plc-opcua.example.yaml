@@ -12,6 +12,10 @@
 # it falls back to its local control.
 # Secrets: no password here. It comes from the environment variable named in password_env (or a
 # root-only file in password_file); certificate paths are files on the gateway.
+# Before the first run: `prosumer-daemon check --config daemon.yaml` connects read-only and
+# verifies every node here against the PLC (exists, DataType matches `type`, writable).
+# `type` must be the PLC variable's IEC type: a TwinCAT LREAL is `type: LREAL`, not REAL
+# (see plc-twincat-lreal.example.yaml).
 
 device:
   name: plc1
@@ -21,7 +25,8 @@ device:
   timeout_s: 2.0               # per request; a frozen PLC is detected after this
   connect_timeout_s: 3.0       # connect + session + namespace lookup
   security:
-    policy: Basic256Sha256     # or "None" (lab only)
+    policy: Basic256Sha256     # "None" is for a lab PLC only: see plc-opcua-lab.example.yaml
+                               # (policy None takes no mode/certificate keys; they are refused)
     mode: SignAndEncrypt       # or Sign
     certificate: /etc/prosumer-daemon/pki/client_cert.der
     private_key: /etc/prosumer-daemon/pki/client_key.pem

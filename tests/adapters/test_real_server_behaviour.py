@@ -183,3 +183,40 @@ async def test_modbus_device_restart_between_two_calls(modbus_map):
         await dev.connect()
         assert (await dev.write({"heartbeat": 2})).ok and sim.get("heartbeat") == 2
         await dev.close()
+
+
+# --- the shipped examples ------------------------------------------------------------------------
+
+
+@pytest.mark.asyncio
+async def test_lab_example_without_security_connects_anonymously():
+    from pathlib import Path
+
+    from adapters.points import load_point_map
+
+    pm = load_point_map(Path(__file__).resolve().parents[2]
+                        / "config/points/plc-opcua-lab.example.yaml")
+    assert pm.device.security.policy == "None"
+    async with SimOpcUaServer(pm) as sim:
+        dev = OpcUaDevice(sim.point_map, env={})  # no credentials anywhere
+        result = await dev.write({"p_sh_kw": 0.5, "heartbeat": 3})
+        assert result.ok and sim.values["heartbeat"] == 3
+        await dev.close()
+
+
+def test_policy_none_refuses_settings_it_would_ignore(tmp_path):
+    from pathlib import Path
+
+    from adapters.points import load_point_map
+    from prosumer_daemon.errors import ConfigError
+
+    src = (Path(__file__).resolve().parents[2] / "config/points/plc-opcua.example.yaml")
+    text = src.read_text().replace("policy: Basic256Sha256", 'policy: "None"', 1)
+    bad = tmp_path / "plc.yaml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_point_map(bad)
+    msg = str(err.value)
+    assert "device.security (line" in msg
+    assert "policy None (no security, lab only) would ignore" in msg
+    assert "certificate" in msg and "mode" in msg

@@ -49,9 +49,10 @@ def _maps():
 class Rig:
     """Both sim servers and a Cycle over the real adapters pointed at them."""
 
-    def __init__(self, **plc_kw):
+    def __init__(self, plc_map=None, **plc_kw):
         self.site = load_site_config(ROOT / "config/site.example.yaml")
-        plc_map, inv_map = _maps()
+        default_plc, inv_map = _maps()
+        plc_map = plc_map or default_plc
         self.plc = SimOpcUaServer(plc_map, other_namespaces=("urn:a", "urn:b"), **plc_kw)
         self.inv = SimModbusServer(inv_map)
 
@@ -167,3 +168,22 @@ async def test_lease_is_dated_from_the_clock_not_from_t0():
         assert res.level == "mpc"
         until = (await rig.lease())[1]
         assert until > T0.timestamp() and until == res.values["valid_until_epoch_s"]
+
+
+@pytest.mark.asyncio
+async def test_twincat_lreal_map_at_ns4_with_a_supervisor_enable_point():
+    pm = load_point_map(ROOT / "config/points/plc-twincat-lreal.example.yaml").without_security()
+    async with Rig(pm) as rig:
+        assert rig.plc.namespace_index == 4
+        res = await rig.run(T0)
+        assert res.level == "mpc" and res.writes_ok, res.reason
+        assert rig.plc.last_written["p_sh_kw"].Value.VariantType.name == "Double"
+        assert rig.plc.values["supervisor_enable"] is True  # with the lease
+        rig.plc.refuse("p_dhw_kw", "BadOutOfRange")
+        hb = await rig.plc.get("heartbeat")
+        res = await rig.run(T0 + STEP)
+        assert res.level == "release" and await rig.plc.get("heartbeat") == hb
+        assert rig.plc.values["supervisor_enable"] is False  # released at once
+        rig.plc.accept()
+        assert (await rig.run(T0 + 2 * STEP)).level == "mpc"
+        assert rig.plc.values["supervisor_enable"] is True
