@@ -78,7 +78,13 @@ def figures_md(m: dict, command: str) -> str:
         f"| memory growth incl. warm-up (RSS, cycle {m['memory_from_cycle']} → end) | "
         f"{m['memory_growth_mb']:+.1f} MB "
         f"({m['rss_mb_start']} → {m['rss_mb_end']} MB, peak {m.get('rss_mb_peak', '—')} MB) | — |",
-        f"| point writes refused by a device | {m.get('refused_point_writes', 0)} | — |",
+        f"| point writes refused by a device (as the daemon recorded them) | "
+        f"{m.get('refused_point_writes', 0)} | — |",
+        f"| writes the simulated devices refused (injected `device_refuses_point`) | "
+        f"{m.get('device_refusals', '—')} | — |",
+        f"| … cycles in which a device took a heartbeat while a setpoint of the same cycle "
+        f"was refused | {m.get('heartbeat_with_refused_setpoint', '—')} | 0 "
+        f"{goal(m.get('heartbeat_with_refused_setpoint', 0))} |",
         "",
         "Fallbacks by level (cycles): " + ", ".join(f"{k} {v}" for k, v in
                                                     m["fallbacks"].items()) + ".",
@@ -137,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     a.doc.write_text(f"{head}{START}\n{figures_md(m, command)}\n{END}{tail}", encoding="utf-8")
     print(f"rewrote the figures in {a.doc}")
     bad = (m["crashes"] + m["unsafe_setpoints"] + m["undecided_cycles"] + m["audit_rows_lost"]
-           + m.get("interrupted_unflagged", 0) + (abs(m.get("memory_mb_per_30_days", 0)) > 10))
+           + m.get("interrupted_unflagged", 0) + m.get("heartbeat_with_refused_setpoint", 0)
+           + (abs(m.get("memory_mb_per_30_days", 0)) > 10))
     return 1 if bad else 0
 
 
