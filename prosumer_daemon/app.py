@@ -436,6 +436,8 @@ class FlexStage:
             actions = pump(self.channel, self.agent.service, t0_utc)
             if any(a.detail == "ACCEPTED" for a in actions):
                 self.agent.mpc.set_windows(self.agent._windows())
+                # the last accepted request's verification plan holds every accepted window
+                plan = self.agent.verified_plan or plan
         if publish and self.latest_path is not None:
             import json
 

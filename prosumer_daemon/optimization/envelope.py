@@ -67,11 +67,13 @@ class EnvelopeProblems:
         t_h = grid.boundary_h[:-1]
         f = site.flex
         w = f.reward_g_per_kwh * np.exp(-t_h / f.rho_h) * grid.dt_h
-        penalties = sum(p.cost for p in ocp.costs.penalties.values()) + ocp.costs.ev_departure_g
+        penalties = (sum(p.cost for p in ocp.costs.penalties.values())
+                     + ocp.costs.ev_departure_g + ocp.costs.ev_unserved_g)
         self.up = cp.Problem(cp.Minimize(penalties - w @ self.u),
                              ocp.constraints + [ocp.p_pv == 0.0])
         self.down = cp.Problem(cp.Minimize(penalties + w @ self.u),
                                ocp.constraints + [ocp.p_pv == ocp.p_pv_hat])
+        self.soc_pct: dict[str, np.ndarray] = {}
 
     def is_dpp(self) -> bool:
         return self.up.is_dcp(dpp=True) and self.down.is_dcp(dpp=True)
@@ -91,8 +93,12 @@ class EnvelopeProblems:
             raise ValueError(f"plan has {plan.n} steps, the envelope grid {self.grid.n}")
         t = time.perf_counter()
         set_parameters(self.ocp, x)
+        ocp = self.ocp
         u_up = self._solve(self.up, "E_up")
+        soc = {"bat_up": ocp.bat.soc.value.copy(), "ev_up": ocp.ev.soc.value.copy()}
         u_down = self._solve(self.down, "E_down")
+        soc.update(bat_down=ocp.bat.soc.value.copy(), ev_down=ocp.ev.soc.value.copy())
+        self.soc_pct = soc  # the last bounds' SOC trajectories (checks, diagnostics)
         dt = self.grid.dt_h
         p_up = u_up  # PV fully curtailed
         p_down = u_down + x.p_pv_hat_kw

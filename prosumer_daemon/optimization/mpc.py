@@ -174,6 +174,7 @@ def solve(ocp: OcpProblem, x: OcpInputs, *, time_limit_s: float | None = None,
     c = ocp.costs
     emissions_g = float(np.dot(ocp.ci_dt.value, np.maximum(_val(ocp.p_gtb), 0.0)))
     penalties = {k: p.exact_cost() for k, p in c.penalties.items()}
+    penalties["ev_unserved_trip"] = float(_val(c.ev_unserved_g))
     dep_g = float(_val(c.ev_departure_g))
     report = SolveReport(
         status=status_txt, solver=name, wall_s=wall, solver_s=solver_s,
@@ -313,12 +314,13 @@ class MpcController:
         return extract_plan(ocp, x, report, self.name)
 
     def verify(self, state: PlantState, forecasts: Forecasts, window: TrackingWindow,
-               tolerance_kw: float) -> Plan:
-        """Solve once with ``window`` (and the accepted ones) as a hard constraint |P − P_req| ≤
-        tolerance: the re-verification of a request (DESIGN §5). Raises SolveError if the
-        building cannot hold it; the caller judges the plan's comfort."""
+               tolerance_kw: float, accepted=None) -> Plan:
+        """Solve once with ``window`` and the ``accepted`` ones (default: the windows set) as a
+        hard constraint |P − P_req| ≤ tolerance: the re-verification of a request (DESIGN §5).
+        Raises SolveError if the building cannot hold them all; the caller judges the plan's
+        comfort."""
         t0 = forecasts.t0_utc
-        windows = [*self.windows, window]
+        windows = [*(self.windows if accepted is None else accepted), window]
         grid = refine_grid(self.base_grid, t0, windows)
         steps, power = tracking_steps(grid, t0, windows)
         if not steps:

@@ -14,6 +14,11 @@ Deviations from the paper, on purpose (DESIGN §4): the EV departure SOC is soft
 linear penalty, applied at each departure boundary inside the horizon; PV has an optional
 curtailment variable P̂_pv ≤ P_pv ≤ 0 (``PvParams.curtailment``), otherwise P_pv = P̂_pv.
 
+Physical bounds are hard in every solve (MPC, energy bounds, request verification):
+0 ≤ SOC ≤ 100 % for battery and EV. Only SOC_min and the EV departure target are soft. A trip
+that needs more energy than the EV holds is met by ``ev_unserved_trip_pct`` (at most the trip's
+own energy, penalised ``UNSERVED_WEIGHT`` × the departure weight), never by a negative SOC.
+
 Indexing: states on boundaries 0..N (0 = measured), inputs on steps 0..N-1; a slack on boundary
 k+1 is weighted with the length of step k.
 """
@@ -29,6 +34,9 @@ from prosumer_daemon.domain.params import BatteryParams, SiteParams
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.models.assets import resample, storage_coefficients
 from prosumer_daemon.optimization.penalties import SlackPenalty
+
+#: an unserved % of trip energy costs this many times a missed % of departure SOC
+UNSERVED_WEIGHT = 10.0
 
 
 def binary_count(setting: int | None, n: int) -> int:
@@ -54,6 +62,7 @@ class Costs:
     emissions_g: cp.Expression
     penalties: dict[str, SlackPenalty]
     ev_departure_g: cp.Expression
+    ev_unserved_g: cp.Expression  # trip energy the EV cannot hold (SOC would go below 0 %)
 
 
 class RoomsBlock:
@@ -146,8 +155,9 @@ class StorageBlock:
             self.g_ds, self.p_ds)
         self.constraints = [
             self.soc[0] == self.x0,
-            self.soc[1:] <= 100.0,
-            self.soc[1:] >= p.soc_min_pct - self.pen.slack,
+            self.soc[1:] <= 100.0,  # physical limits: hard, in every solve
+            self.soc[1:] >= 0.0,
+            self.soc[1:] >= p.soc_min_pct - self.pen.slack,  # SOC_min: soft
         ]
         if self.n_bin:
             z = cp.Variable(self.n_bin, boolean=True, name=f"z_{name}")
@@ -155,17 +165,21 @@ class StorageBlock:
                 self.p_ch[: self.n_bin] <= p.p_ch_max_kw * z,
                 self.p_ds[: self.n_bin] >= -p.p_ds_max_kw * (1 - z),
             ]
-        self.avail = self.drive = self.target = self.dep_slack = None
+        self.avail = self.drive = self.target = self.dep_slack = self.unserved = None
         if ev:
             self.avail = cp.Parameter(n, name="ev_avail", nonneg=True)
             self.drive = cp.Parameter(n, name="ev_drive_pct", nonneg=True)
             self.target = cp.Parameter(n, name="ev_target_pct", nonneg=True)
             self.dep_slack = cp.Variable(n, name="ev_dep_slack", nonneg=True)
-            dyn = dyn - self.drive
+            # trip energy the EV cannot hold (a trip longer than the stored energy): a named,
+            # heavily penalised slack instead of a negative SOC
+            self.unserved = cp.Variable(n, name="ev_unserved_trip_pct", nonneg=True)
+            dyn = dyn - self.drive + self.unserved
             self.constraints += [
                 self.p_ch <= p.p_ch_max_kw * self.avail,
                 self.p_ds >= -p.p_ds_max_kw * self.avail,
                 self.dep_slack >= self.target - self.soc[1:],
+                self.unserved <= self.drive,
             ]
         self.constraints.append(self.soc[1:] == dyn)
 
@@ -247,9 +261,11 @@ class OcpProblem:
             emissions_g=self.ci_dt @ self.p_gtb,
             penalties=penalties,
             ev_departure_g=site.weights.w_ev_departure * cp.sum(self.ev.dep_slack),
+            ev_unserved_g=UNSERVED_WEIGHT * site.weights.w_ev_departure
+            * cp.sum(self.ev.unserved),
         )
         objective = (self.costs.emissions_g + sum(p.cost for p in penalties.values())
-                     + self.costs.ev_departure_g)
+                     + self.costs.ev_departure_g + self.costs.ev_unserved_g)
         self.constraints = (self.rooms.constraints + self.dhw.constraints + self.bat.constraints
                             + self.ev.constraints + cons
                             + [pen_c for p in penalties.values() for pen_c in p.constraints])

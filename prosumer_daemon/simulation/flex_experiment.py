@@ -101,6 +101,7 @@ class FlexAgent:
 
     def __post_init__(self) -> None:
         self.service = FlexService(self.site_id, self.site.flex, verify=self._verify)
+        self.verified_plan: Plan | None = None  # the last accepted request's verification plan
         self._problems: dict = {}
         self._pending = sorted(self.requests, key=lambda r: r.sent_utc)
         self._state: PlantState | None = None
@@ -128,10 +129,15 @@ class FlexAgent:
         return env
 
     def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
-        """Re-verify with the request as a hard constraint; refuse it if the building cannot
-        hold it or if it costs comfort the plan without it would not lose."""
+        """Re-verify with the request as a hard constraint, together with every request accepted
+        so far — earlier ones of the same batch included (the service registers an accepted
+        request at once) — and refuse it if the building cannot hold them all or if it costs
+        comfort the plan without it would not lose. An accepted request's verification plan
+        becomes the plan the next request is compared with, and the cycle's plan
+        (``verified_plan``): no second solve."""
         try:
-            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol)
+            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol,
+                                   accepted=self._windows())
         except SolveError as err:
             return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}"
         with_req, without = deficit_kh(plan), deficit_kh(self._plan)
@@ -141,11 +147,13 @@ class FlexAgent:
             if extra > limit:
                 what = "the tank" if name == "dhw" else f"room {name}"
                 return f"{what} would lose {extra:.2f} K·h more comfort than without it"
+        self._plan = self.verified_plan = plan
         return None
 
     def after_plan(self, state: PlantState, fc: Forecasts, plan: Plan) -> Plan:
         """Publish this cycle's envelope, take the requests due, re-solve if one was accepted."""
         self._state, self._fc, self._plan = state, fc, plan
+        self.verified_plan = None
         env = self.envelope(plan, fc)
         t0 = fc.t0_utc
         accepted = False
@@ -169,7 +177,7 @@ class FlexAgent:
             if resp.result == "ACCEPTED":
                 accepted = True
                 self.mpc.set_windows(self._windows())
-                plan = self.mpc.make_step(state, fc)  # immediate re-solve
+                plan = self.verified_plan  # holds every accepted request: no re-solve
                 log.response_s = time.perf_counter() - t
             self.logs.append(log)
         if not accepted:

@@ -41,7 +41,7 @@ def _check_error(err: ConfigError) -> None:
 
 
 def test_examples_are_valid():
-    assert len(FILES) == 2
+    assert len(FILES) == 4  # secure, lab, TwinCAT LREAL, Modbus
     for name, doc in DOCS.items():
         _usable(parse_point_map(doc, name))
 

@@ -238,7 +238,10 @@ def test_serve_hot_reload_keeps_last_good_config(tmp_path, monkeypatch, capfd):
     rel = next(e for e in log if e["event"] == "config_reloaded")
     assert rel["changed"] == ["bands"] and rel["structural"] is False
     heat = [sum(p["setpoints"]["phi_sh_kw"].values()) for p in payloads]
-    assert heat[2] > heat[1] + 0.5, heat  # rooms at ~22 °C, band now ≥ 24 °C: heat up
+    # rooms at ~22 °C, band now ≥ 24 °C: the heat pump flat out (cycle 2 may already be, at
+    # some times of day, so "more than before" alone would depend on the clock)
+    assert payloads[2]["setpoints"]["p_sh_kw"] == pytest.approx(1.5, abs=0.01), heat
+    assert heat[2] >= heat[1] - 1e-6, heat
 
 
 # --- check, once: the operator's commands against the same set-up ------------------------------
