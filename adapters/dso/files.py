@@ -11,10 +11,12 @@ Layout under ``root`` (created if missing)::
     rejected/   unusable files (moved from archive/ or inbox/) with ``<name>.reason.txt``
 
 Rules for the writer of ``inbox/`` (the DSO): write to a dotfile or ``*.tmp`` in ``inbox/`` and
-rename it to ``*.json`` when complete (atomic on one file system). Dotfiles, ``*.tmp`` and
-anything not ending in ``.json`` are never read. As a guard for writers that cannot rename, a
-file modified less than ``settle_s`` (0.2 s) ago is left for the next ``receive()``. Files above
-``max_bytes`` (1 MB) are moved to ``rejected/`` unread.
+rename it to ``*.json`` when complete (atomic on one file system). Names are matched without
+case (``.json``, ``.JSON``); a UTF-8 byte-order mark is accepted. Dotfiles and ``*.tmp`` are the
+writer's and never touched. Anything else in ``inbox/`` (a directory, a FIFO or socket, another
+suffix) is moved to ``rejected/`` with a reason, or, if it cannot be moved, logged once. As a
+guard for writers that cannot rename, a file modified less than ``settle_s`` (0.2 s) ago is left
+for the next ``receive()``. Files above ``max_bytes`` (1 MB) are moved to ``rejected/`` unread.
 
 Rules for the reader of ``outbox/``: every file appears complete — each write is a temp dotfile in
 the same folder, fsync'd, then ``os.replace``'d (and the folder fsync'd); ignore dotfiles.
@@ -29,8 +31,10 @@ handles it, so a crash in between leaves it archived but unanswered; the DSO re-
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
+import stat
 import threading
 import time
 from collections.abc import Callable
@@ -40,6 +44,7 @@ from pathlib import Path
 from adapters.atomic import atomic_write, fsync_dir
 from prosumer_daemon.ports import Incoming
 
+log = logging.getLogger(__name__)
 MAX_BYTES = 1_000_000
 SETTLE_S = 0.2
 _SAFE = re.compile(r"[^A-Za-z0-9._-]+")
@@ -62,23 +67,42 @@ class FileChannel:
             d.mkdir(parents=True, exist_ok=True)
         self.max_bytes, self.settle_s, self.clock = max_bytes, settle_s, clock
         self._lock = threading.Lock()
+        self._stuck: set[str] = set()  # inbox entries that could not be set aside (logged once)
 
     # --- in --------------------------------------------------------------------------------------
     def _ready(self) -> list[Path]:
-        """Complete candidate files in the inbox, oldest first."""
+        """Complete candidate files in the inbox, oldest first; anything else that is not the
+        writer's (dotfiles, ``*.tmp``) is filed in ``rejected/`` (see the module docstring)."""
         now = time.time()
         out = []
         for p in self.inbox.iterdir():
-            if p.name.startswith(".") or p.suffix != ".json":
+            if p.name.startswith(".") or p.suffix.lower() == ".tmp":
                 continue
             try:
-                st = p.stat()
+                st = p.lstat()
             except FileNotFoundError:  # raced with the writer's rename
                 continue
-            if not p.is_file() or now - st.st_mtime < self.settle_s:
+            if not stat.S_ISREG(st.st_mode) or p.suffix.lower() != ".json":
+                what = ("a directory" if stat.S_ISDIR(st.st_mode) else
+                        "not a regular file (FIFO, socket, link or device)"
+                        if not stat.S_ISREG(st.st_mode) else f"suffix {p.suffix or '(none)'!r}")
+                self._set_aside(p, f"{p.name}: {what}; the inbox takes *.json files only")
+                continue
+            if now - st.st_mtime < self.settle_s:
                 continue
             out.append((st.st_mtime, p.name, p))
         return [p for _, _, p in sorted(out)]
+
+    def _set_aside(self, path: Path, reason: str) -> None:
+        dest = self._unique(self.rejected, f"{self.clock():%Y%m%dT%H%M%S%fZ}-{path.name}")
+        try:
+            os.replace(path, dest)  # a rename: works for directories and FIFOs alike
+            self._reason(dest, reason)
+        except OSError as err:
+            if path.name not in self._stuck:
+                self._stuck.add(path.name)
+                log.warning("dso inbox: cannot move %s to rejected/: %s (%s)", path.name, err,
+                            reason)
 
     def receive(self) -> list[Incoming]:
         """Read every complete inbox file, move it to ``archive/`` and return it."""

@@ -65,7 +65,14 @@ def _to_utc(value: datetime) -> datetime:
 UtcDatetime = Annotated[AwareDatetime, AfterValidator(_to_utc)]
 """An ISO 8601 time with an explicit offset, normalised to UTC."""
 Id = Annotated[str, Field(min_length=1, max_length=128)]
-Text = Annotated[str, Field(max_length=512)]
+REASON_MAX = 512  # characters of a reason text (the schema's limit)
+Text = Annotated[str, Field(max_length=REASON_MAX)]
+
+
+def cut_reason(text: str) -> str:
+    """A reason text cut to the schema's limit (with an ellipsis when cut)."""
+    text = str(text)
+    return text if len(text) <= REASON_MAX else text[:REASON_MAX - 1] + "…"
 
 
 class ReasonCode(StrEnum):
@@ -81,6 +88,12 @@ class ReasonCode(StrEnum):
     OVERLAPS_ACTIVE_REQUEST = "OVERLAPS_ACTIVE_REQUEST"
     LOCAL_CONSTRAINT = "LOCAL_CONSTRAINT"
     DUPLICATE_CONFLICT = "DUPLICATE_CONFLICT"
+    SUPERSEDED = "SUPERSEDED"              # an older revision than one already answered
+    ALREADY_REVOKED = "ALREADY_REVOKED"    # the request was revoked before
+    ALREADY_FINISHED = "ALREADY_FINISHED"  # the request's window has ended
+    UNKNOWN_REQUEST = "UNKNOWN_REQUEST"    # a revocation of a request the building never had
+    BUSY = "BUSY"                          # the inbox is full; send again later
+    INTERNAL_ERROR = "INTERNAL_ERROR"      # the building failed on this message
     MALFORMED = "MALFORMED"
     UNAUTHORIZED = "UNAUTHORIZED"
     WRONG_SITE = "WRONG_SITE"
@@ -574,7 +587,9 @@ def parse_message(raw: bytes | str | dict, *, max_bytes: int = MAX_MESSAGE_BYTES
         elif isinstance(raw, bytes | bytearray | str):
             if len(raw) > max_bytes:
                 raise InputError(f"message of {len(raw)} bytes exceeds the limit of {max_bytes}")
-            text = raw.decode("utf-8") if isinstance(raw, bytes | bytearray) else raw
+            # a UTF-8 byte-order mark (Windows editors write one) is not part of the JSON
+            text = (raw.decode("utf-8-sig") if isinstance(raw, bytes | bytearray)
+                    else raw.removeprefix("\ufeff"))
         else:
             raise InputError(f"cannot parse a message from {type(raw).__name__}")
         data = json.loads(text, parse_constant=_reject_constant)

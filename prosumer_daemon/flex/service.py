@@ -44,6 +44,7 @@ from prosumer_daemon.flex.messages import (
     FlexRequestResponse,
     FlexRequestRevocation,
     UtcDatetime,
+    cut_reason,
     parse_message,
 )
 
@@ -118,7 +119,7 @@ class FlexService:
                committed: np.ndarray | None = None, store: bool = True) -> FlexRequestResponse:
         resp = FlexRequestResponse(
             sent_at=now, site_id=self.site_id, request_id=req.request_id, revision=req.revision,
-            result=result, reason_code=code, reason=reason,
+            result=result, reason_code=code, reason=cut_reason(reason),
             envelope_id=env.id if env else None,
             envelope_sequence=env.message.sequence if env else None, feasible=feasible,
             committed_baseline_kw=None if committed is None else [float(v) for v in committed])
@@ -159,6 +160,14 @@ class FlexService:
             return self._reply(req, now, "REJECTED", "WRONG_SITE",
                                f"request for site {req.site_id!r}; this is {self.site_id!r}",
                                store=(req.request_id, req.revision) not in self.responses)
+        newest = max((r for (i, r) in self.responses if i == req.request_id), default=0)
+        if req.revision < newest:  # a replay of an older revision: what is in force is newer
+            c = self.commitments.get(req.request_id)
+            held = (f"; revision {c.request.revision} in force ({c.request.power_kw:g} kW)"
+                    if c is not None and c.state in ("SCHEDULED", "STARTED") else "")
+            return self._reply(req, now, "REJECTED", "SUPERSEDED",
+                               f"revision {req.revision} is superseded by revision {newest}"
+                               + held, store=False)
         known = self.responses.get((req.request_id, req.revision))
         if known is not None:
             prev, resp = known
@@ -169,10 +178,6 @@ class FlexService:
                 sent_at=now, site_id=self.site_id, request_id=req.request_id,
                 revision=req.revision, result="REJECTED", reason_code="DUPLICATE_CONFLICT",
                 reason=f"revision {req.revision} was already received with other content")
-        newest = max((r for (i, r) in self.responses if i == req.request_id), default=0)
-        if req.revision < newest:
-            return self._reply(req, now, "REJECTED", "DUPLICATE_CONFLICT",
-                               f"revision {req.revision} is older than revision {newest}")
         env = self._envelope_for(req)
         if env is None:
             return self._reply(req, now, "REJECTED", "ENVELOPE_UNKNOWN",
@@ -229,11 +234,26 @@ class FlexService:
         self._status(self.commitments[req.request_id], now, "SCHEDULED")
         return resp
 
-    def revoke(self, rev: FlexRequestRevocation, now: datetime) -> FlexActivationStatus:
+    def revoke(self, rev: FlexRequestRevocation, now: datetime
+               ) -> FlexActivationStatus | FlexRequestResponse:
+        """Revoke an accepted request. One that cannot be revoked is answered with what
+        happened: its current status with ``ALREADY_REVOKED`` / ``ALREADY_FINISHED``, or, for a
+        request the building never accepted, a rejection ``UNKNOWN_REQUEST``."""
         c = self.commitments.get(rev.request_id)
-        if c is None or c.state not in ("SCHEDULED", "STARTED"):
-            state = "unknown" if c is None else c.state
-            raise InputError(f"request {rev.request_id} cannot be revoked: {state}")
+        if c is None:
+            stub = _stub(rev.request_id, self.site_id, now).model_copy(
+                update={"revision": rev.revision})
+            return self._reply(stub, now, "REJECTED", "UNKNOWN_REQUEST",
+                               f"request {rev.request_id} cannot be revoked: the building has "
+                               "no accepted request with this id", store=False)
+        if c.state not in ("SCHEDULED", "STARTED"):
+            code = "ALREADY_REVOKED" if c.state == "REVOKED" else "ALREADY_FINISHED"
+            st = FlexActivationStatus(
+                sent_at=now, site_id=self.site_id, request_id=c.key, revision=c.request.revision,
+                status=c.state, status_time=now, reason_code=code,
+                reason=f"request {c.key} cannot be revoked: it is {c.state}")
+            self.outbox.append(st)
+            return st
         return self._status(c, now, "REVOKED", rev.reason or "revoked by the DSO")
 
     def _envelope_for(self, req: FlexRequest) -> Envelope | None:
@@ -251,7 +271,7 @@ class FlexService:
             last = {"start": t, "target_kw": c.request.power_kw, "measured_kw": c.measured[t]}
         st = FlexActivationStatus(sent_at=now, site_id=self.site_id, request_id=c.key,
                                   revision=c.request.revision, status=state, status_time=now,
-                                  reason=reason, last_interval=last)
+                                  reason=cut_reason(reason), last_interval=last)
         self.outbox.append(st)
         return st
 

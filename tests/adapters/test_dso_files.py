@@ -135,10 +135,12 @@ def test_revocation_file_gives_a_revoked_status(env):
     pump(ch, svc, T0 + timedelta(minutes=5))
     states = [m["status"] for m in answers(ch, rid, "FlexActivationStatus")]
     assert states == ["SCHEDULED", "REVOKED"] and svc.windows() == []
-    drop(ch, "y.json", revocation(rid))  # nothing left to revoke: filed aside with the reason
+    drop(ch, "y.json", revocation(rid))  # nothing left to revoke: answered with what happened
     pump(ch, svc, T0 + timedelta(minutes=6))
-    reasons = list(ch.rejected.glob("*.reason.txt"))
-    assert len(reasons) == 1 and "cannot be revoked" in reasons[0].read_text()
+    last = answers(ch, rid, "FlexActivationStatus")[-1]
+    assert last["status"] == "REVOKED" and last["reason_code"] == "ALREADY_REVOKED"
+    assert "cannot be revoked" in last["reason"]
+    assert list(ch.rejected.glob("*.reason.txt")) == []
 
 
 def test_incomplete_temp_and_fresh_files_are_not_read(env):
@@ -153,8 +155,10 @@ def test_incomplete_temp_and_fresh_files_are_not_read(env):
     os.utime(fresh, (t, t))
     (item,) = ch.receive()
     assert item.meta["name"] == "fresh.json" and json.loads(item.raw)["type"] == "FlexRequest"
-    assert sorted(p.name for p in ch.inbox.iterdir()) == [".hidden.json", "half.json.tmp",
-                                                          "notes.txt"]
+    # the writer's dotfiles and temp files stay; anything else is filed aside with a reason
+    assert sorted(p.name for p in ch.inbox.iterdir()) == [".hidden.json", "half.json.tmp"]
+    (reason,) = ch.rejected.glob("*notes.txt.reason.txt")
+    assert "suffix '.txt'" in reason.read_text()
 
 
 def test_oversized_file_is_rejected_unread(tmp_path):
@@ -209,3 +213,73 @@ def test_a_failed_write_leaves_no_file_behind(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         ch.publish({"type": "FlexActivationStatus", "request_id": "r", "revision": 1})
     assert [p.name for p in ch.outbox.iterdir()] == ["FlexActivationStatus-r-r1-1.json"]
+
+
+# --- each message isolated (issue 11) ------------------------------------------------------------
+
+
+def test_one_bad_file_among_valid_ones_affects_only_its_own_answer(env):
+    ch, svc = env
+    bad_id = str(uuid.uuid4())
+    # a FlexRequest with a request id and most fields missing: its MALFORMED reason is longer
+    # than the schema's 512 characters (it used to escape the pump as a ValidationError)
+    drop(ch, "00-bad.json", {"type": "FlexRequest", "schema_version": "1.0",
+                             "request_id": bad_id, "x" * 40: 1, "y" * 40: 2, "z" * 40: 3})
+    ids = []
+    for k in range(14):
+        rid = uuid.uuid4()
+        ids.append(rid)
+        body = req(start_h=1.0 + 0.5 * k, hours=0.25, rid=rid) if k == 7 else \
+            {"type": "FlexRequestRevocation", "schema_version": "1.0", "request_id": str(rid),
+             "revision": 1, "sent_at": T0.isoformat(), "site_id": SITE}
+        drop(ch, f"{k + 1:02d}.json", body, age_s=5.0 - 0.01 * (k + 1))
+    pump(ch, svc, T0)
+    (bad,) = answers(ch, bad_id)
+    assert code(bad) == "MALFORMED" and len(bad["reason"]) <= 512
+    assert code(answers(ch, ids[7])[-1]) == "ACCEPTED"  # the valid one, after the bad one
+    for k, rid in enumerate(ids):
+        if k != 7:  # revocations of requests the building never had: said so, each
+            assert code(answers(ch, rid)[-1]) == "UNKNOWN_REQUEST"
+    assert list(ch.inbox.iterdir()) == []
+
+
+def test_a_failure_inside_the_building_rejects_that_message_only(env, monkeypatch):
+    ch, svc = env
+    first, second = uuid.uuid4(), uuid.uuid4()
+    calls = []
+
+    def verify(start, end, p, tol):
+        calls.append(p)
+        if len(calls) == 1:
+            raise RuntimeError("solver exploded")
+        return None
+    svc.verify = verify
+    drop(ch, "a.json", req(start_h=1.0, hours=0.5, rid=first), age_s=6.0)
+    drop(ch, "b.json", req(start_h=3.0, hours=0.5, rid=second), age_s=5.0)
+    pump(ch, svc, T0)
+    (a,) = answers(ch, first)
+    assert code(a) == "INTERNAL_ERROR" and "solver exploded" in a["reason"]
+    assert code(answers(ch, second)[-1]) == "ACCEPTED"
+    (reason,) = ch.rejected.glob("*a.json.reason.txt")
+    assert "RuntimeError" in reason.read_text()
+
+
+def test_upper_case_suffix_and_byte_order_mark_are_accepted(env):
+    ch, svc = env
+    rid = uuid.uuid4()
+    drop(ch, "REQ.JSON", b"\xef\xbb\xbf" + json.dumps(req(rid=rid)).encode())
+    pump(ch, svc, T0)
+    assert code(answers(ch, rid)[-1]) == "ACCEPTED"
+
+
+def test_directories_fifos_and_other_files_are_filed_aside_with_a_reason(env):
+    ch, svc = env
+    (ch.inbox / "sub.json").mkdir()
+    os.mkfifo(ch.inbox / "pipe.json")
+    (ch.inbox / "notes.xml").write_text("<x/>")
+    pump(ch, svc, T0)
+    assert list(ch.inbox.iterdir()) == []
+    reasons = {p.name: p.read_text() for p in ch.rejected.glob("*.reason.txt")}
+    assert len(reasons) == 3
+    text = " ".join(reasons.values())
+    assert "a directory" in text and "FIFO" in text and "suffix '.xml'" in text

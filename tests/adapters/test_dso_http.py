@@ -170,9 +170,11 @@ def test_revocation_via_delete_and_the_delivery_report(api):
     statuses = client.get(f"/v1/requests/{rid}/status", headers=H).json()["statuses"]
     assert [s["status"] for s in statuses] == ["SCHEDULED", "REVOKED"]
     assert statuses[-1]["reason"] == "solved" and svc.windows()[0][3] == other
-    client.delete(f"/v1/requests/{rid}", headers=H)  # again: nothing to revoke → error recorded
+    client.delete(f"/v1/requests/{rid}", headers=H)  # again: nothing left to revoke
     pump(ch, svc, T0 + timedelta(minutes=6))
-    assert "cannot be revoked" in answer(client, rid)["last_error"]["reason"]
+    statuses = client.get(f"/v1/requests/{rid}/status", headers=H).json()["statuses"]
+    assert statuses[-1]["reason_code"] == "ALREADY_REVOKED"
+    assert "cannot be revoked" in statuses[-1]["reason"]
     # the other request runs and settles; its report becomes available by polling
     assert client.get(f"/v1/requests/{other}/delivery", headers=H).status_code == 404
     start = T0 + timedelta(hours=1)

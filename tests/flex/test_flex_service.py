@@ -84,8 +84,10 @@ def test_idempotency_duplicates_and_revisions(svc):
     # … a bad revision is rejected and the accepted one is kept
     assert code(svc.handle(req(rid=rid, revision=3, power=50.0), T0)) == "POWER_LIMIT"
     assert svc.windows()[0][2] == 0.5
-    assert code(svc.handle(req(rid=rid, revision=1), T0)) in ("ACCEPTED", "DUPLICATE_CONFLICT")
-    assert len(svc.windows()) == 1
+    # a replay of revision 1 after revision 2 was accepted: superseded, never "ACCEPTED 1 kW"
+    replay = svc.handle(req(rid=rid, revision=1), T0)
+    assert code(replay) == "SUPERSEDED" and "revision 2 in force" in replay.reason
+    assert len(svc.windows()) == 1 and svc.windows()[0][2] == 0.5
 
 
 def test_overlap_with_an_accepted_request(svc):
@@ -146,6 +148,8 @@ def test_revocation(svc):
     rev = revocation(rid)
     st = svc.handle(rev, T0 + timedelta(minutes=5))
     assert st.status.value == "REVOKED" and svc.windows() == []
-    with pytest.raises(InputError):
-        svc.handle(rev, T0 + timedelta(minutes=6))
+    again = svc.handle(rev, T0 + timedelta(minutes=6))  # says what happened, not MALFORMED
+    assert again.status.value == "REVOKED" and code(again) == "ALREADY_REVOKED"
+    unknown = svc.handle(revocation(uuid.uuid4()), T0)
+    assert unknown.result == "REJECTED" and code(unknown) == "UNKNOWN_REQUEST"
     assert FlexRequest  # imported for the message model under test

@@ -84,13 +84,21 @@ def test_round_trip_keeps_windows_answers_sequence_and_settlement(busy):
     assert restored.windows() == svc.windows()
     assert {w[3] for w in restored.windows()} == {str(ids[k]) for k in "BDF"}
     assert restored.snapshot() == svc.snapshot()
-    # every answered (request_id, revision) gets the very same answer again
+    # every answered (request_id, revision) gets the very same answer again, except a replay
+    # of a revision older than the newest: that one is superseded (issue 11)
     later = T0 + timedelta(hours=4)
+    newest = {}
+    for rid, rev in svc.responses:
+        newest[rid] = max(newest.get(rid, 0), rev)
     for (rid, rev), (request, response) in svc.responses.items():
         again = restored.handle(request.model_dump(mode="json"), later)
-        assert again == response, (rid, rev)
+        if rev < newest[rid]:
+            assert again.reason_code.value == "SUPERSEDED", (rid, rev)
+        else:
+            assert again == response, (rid, rev)
     changed = req(start_h=12.0, hours=1.0, rid=ids["F"], power=0.2)  # revision 1, other power
-    assert restored.handle(changed, later).reason_code.value == "DUPLICATE_CONFLICT"
+    assert restored.handle(changed, later).reason_code.value == "SUPERSEDED"
+    assert any(rev < newest[rid] for rid, rev in svc.responses)  # the case is covered
     # envelope numbering continues above the restored sequence, before and after publishing
     assert restored.next_sequence() == svc.next_sequence() == 6
     assert make_service().next_sequence() == 1
@@ -244,10 +252,11 @@ def test_prune_drops_only_settled_old_entries(busy):
     # idempotency and revision ordering survive for what is kept
     d_req, d_resp = svc.responses[(ids["D"], 1)]
     assert svc.handle(d_req.model_dump(mode="json"), now) == d_resp
-    assert svc.handle(req(start_h=12.0, hours=1.0, rid=ids["F"]), now) == svc.responses[
-        (ids["F"], 1)][1]  # revision 1 of the kept F: still answered as before
+    # revision 1 of the kept F (revision 2 in force): superseded, with or without changes
+    assert svc.handle(req(start_h=12.0, hours=1.0, rid=ids["F"]), now).reason_code.value == \
+        "SUPERSEDED"
     older = svc.handle(req(start_h=12.0, hours=1.0, rid=ids["F"], revision=1, power=0.2), now)
-    assert older.reason_code.value == "DUPLICATE_CONFLICT"
+    assert older.reason_code.value == "SUPERSEDED"
     assert svc.prune(now) == 0
     assert round_trip(svc).snapshot() == svc.snapshot()
 
