@@ -20,3 +20,13 @@ flex_state: /var/lib/prosumer-daemon/flex-state.json
 site_id: building-1
 solve_deadline_s: 120
 grace_s: 180
+# the DSO HTTP API, served by `run` next to the cycle (README: "Connecting a DSO over HTTP").
+# Tokens come from a systemd credential (LoadCredential=dso-tokens:... in the unit).
+# dso_http:
+#   listen: 127.0.0.1            # or the gateway's LAN/VPN address the DSO reaches
+#   port: 8787
+#   site_tokens_file: ${CREDENTIALS_DIRECTORY}/dso-tokens
+#   max_pending: 1000            # requests queued between two cycles; 429 + Retry-After beyond
+#   max_pending_bytes: 16000000
+#   max_body_bytes: 256000
+#   docs: false                  # /openapi.json and /docs (token required) when true

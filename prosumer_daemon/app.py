@@ -827,6 +827,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     """The production Cycle from a daemon config (``runtime/daemon_config.py``): SqlHistorian
     and SqlAuditStore from the environment, one OPC UA / Modbus device per point map, the
     forecast table + historian persistence as forecasts, the file channel if configured."""
+    from adapters.dso.channels import Channels
     from adapters.dso.files import FileChannel
     from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
     from adapters.journal import FileWriteJournal
@@ -860,7 +861,13 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     devices = [(OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm), pm)
                for pm in maps]
     mpc = MpcController(site)
-    channel = FileChannel(cfg.dso_folder) if cfg.dso_folder is not None else None
+    channels, http = [], None
+    if cfg.dso_folder is not None:
+        channels.append(FileChannel(cfg.dso_folder))
+    if cfg.dso_http is not None:
+        http = http_api_for(cfg)
+        channels.append(http[1])
+    channel = None if not channels else channels[0] if len(channels) == 1 else Channels(channels)
     flex = FlexStage(site, mpc, channel, site_id=cfg.site_id, historian=historian,
                      state_path=cfg.flex_state)
     from prosumer_daemon.runtime.forecast_source import EvSchedule
@@ -875,7 +882,22 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                   journal=(FileWriteJournal(cfg.write_journal)
                            if cfg.write_journal is not None else None),
                   clock=WallClock())  # the lease is dated from the real clock, never from t0
-    return cycle, cfg
+    return cycle, cfg, http
+
+
+def http_api_for(cfg):
+    """The DSO HTTP API of a daemon config: ``(FastAPI app, HttpChannel)``; the token file is
+    re-read when it changes (``FileTokens``)."""
+    from adapters.dso.auth import FileTokens
+    from adapters.dso.http_api import create_app
+    from adapters.dso.http_channel import HttpChannel
+
+    h = cfg.dso_http
+    channel = HttpChannel(cfg.site_id, max_pending=h.max_pending,
+                          max_pending_bytes=h.max_pending_bytes)
+    app = create_app(channel, FileTokens(h.site_tokens_file), max_body_bytes=h.max_body_bytes,
+                     docs=h.docs)
+    return app, channel
 
 
 def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = None):
@@ -890,8 +912,9 @@ def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = Non
     from prosumer_daemon.runtime.scheduler import current_slot
 
     t0 = current_slot(at or datetime.now(UTC))
-    cycle, _ = build_daemon(config, dry_run=dry_run,
-                            suffix="" if dry_run else f"-once{int(datetime.now(UTC).timestamp())}")
+    cycle, _, _ = build_daemon(
+        config, dry_run=dry_run,
+        suffix="" if dry_run else f"-once{int(datetime.now(UTC).timestamp())}")
 
     async def go():
         rows = await check_devices(r.device.map for r in cycle.routes) if dry_run else []
@@ -961,7 +984,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
 
     configure(json=True)
     cap_arenas()
-    cycle, cfg = build_daemon(config)
+    cycle, cfg, http = build_daemon(config)
     reloader = ConfigReloader(cfg.site)
     notifier = Notifier(environ)
     if period_s is None:
@@ -969,6 +992,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
     else:
         sched = CycleScheduler(timedelta(seconds=period_s), grace_s=cfg.grace_s)
     planned: list[datetime] = []
+    http_port = [0]  # the DSO API's bound port, for status.json (port 0 in tests: any free one)
 
     def apply_site(site: SiteParams, structural: bool) -> None:
         """Every holder of the site model takes the new one: the cycle, the MPC (problem
@@ -1005,11 +1029,15 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
                                  **{f"device:{d}": d not in res.device_errors
                                     for d in (r.device.name for r in cycle.routes)},
                                  "audit": bool(res.audit_ok)},
-                             extra={"cycle_id": res.cycle_id, "degraded": sorted(res.degraded)})
+                             extra={"cycle_id": res.cycle_id, "degraded": sorted(res.degraded),
+                                    **({"dso_http_port": http_port[0]} if http_port[0] else {})})
             except OSError as err:  # the status file is for the operator; never stop for it
                 cycle.log.warning("status_file_failed", error=str(err))
 
     async def main() -> int:
+        import signal
+        import threading
+
         interval = notifier.watchdog_interval_s()
 
         async def pet():
@@ -1017,6 +1045,19 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
                 notifier.watchdog()
                 await asyncio.sleep(interval)
 
+        server = None
+        if http is not None:  # the DSO HTTP API on this event loop, next to the cycle
+            from adapters.dso.http_api import serve_in_loop
+
+            server, task, port = await serve_in_loop(http[0], cfg.dso_http.listen,
+                                                     cfg.dso_http.port)
+            cycle.log.info("dso_http_listening", listen=cfg.dso_http.listen, port=port)
+            if cfg.status_file is not None:
+                http_port[0] = port
+        if threading.current_thread() is threading.main_thread():
+            loop = asyncio.get_running_loop()
+            for sig in (signal.SIGTERM, signal.SIGINT):  # graceful: finish, then stop
+                loop.add_signal_handler(sig, sched.stop)
         dog = asyncio.create_task(pet()) if interval else None
         notifier.ready()
         try:
@@ -1025,6 +1066,9 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
             notifier.stopping()
             if dog is not None:
                 dog.cancel()
+            if server is not None:
+                server.should_exit = True
+                await task
             await cycle.close()
 
     return asyncio.run(main())

@@ -135,3 +135,48 @@ def load_tokens(path: Path | str | None = None,
     if env.get(ENV_TOKENS):
         return TokenStore.from_json(env[ENV_TOKENS], f"${ENV_TOKENS}")
     raise ConfigError(f"no DSO API tokens: set {ENV_TOKENS_FILE} or {ENV_TOKENS}")
+
+
+class FileTokens:
+    """The token file, re-read when it changes (rotation without a restart: add the new token,
+    let the DSO switch, remove the old one). A file that cannot be read or parsed keeps the last
+    good tokens and is reported once (``problem``); at start-up it must be good."""
+
+    def __init__(self, path: Path | str):
+        import logging
+
+        self.path = Path(path)
+        self._log = logging.getLogger(__name__)
+        self._stamp = self._stat()
+        self.store = TokenStore.from_json(self._read(), str(self.path))
+        self.problem = ""
+
+    def _stat(self) -> tuple[int, int] | None:
+        try:
+            st = self.path.stat()
+        except OSError:
+            return None
+        return st.st_mtime_ns, st.st_size
+
+    def _read(self) -> str:
+        try:
+            return self.path.read_text(encoding="utf-8")
+        except OSError as err:
+            raise ConfigError(f"{self.path}: cannot read the DSO token file: {err.strerror}"
+                              ) from err
+
+    def check(self, presented: str | None, now_utc: datetime) -> tuple[Token | None, str]:
+        stamp = self._stat()
+        if stamp != self._stamp:
+            self._stamp = stamp
+            try:
+                self.store = TokenStore.from_json(self._read(), str(self.path))
+                if self.problem:
+                    self._log.info("dso token file %s is good again", self.path)
+                self.problem = ""
+            except ConfigError as err:
+                if not self.problem:
+                    self._log.warning("dso token file %s rejected, the last good tokens stay: "
+                                      "%s", self.path, err)
+                self.problem = str(err)
+        return self.store.check(presented, now_utc)

@@ -9,7 +9,10 @@ once (keep that callback short: it runs on the web server's thread).
 What the DSO can poll, per request id: the answer for each revision (a DUPLICATE_CONFLICT answer
 never replaces the stored answer of that revision), the activation statuses, the delivery report,
 the last error; per receipt (``received_id``): PENDING, ANSWERED or REJECTED with the answers.
-Memory is bounded: the oldest requests and receipts are dropped beyond ``max_records``.
+Memory is bounded: the oldest requests and receipts are dropped beyond ``max_records``, and the
+inbox holds at most ``max_pending`` messages and ``max_pending_bytes`` bytes between two passes
+of the daemon — a submit beyond raises :class:`Busy` (the API answers 429 with ``Retry-After``);
+nothing already queued is ever dropped.
 """
 
 from __future__ import annotations
@@ -48,14 +51,26 @@ class _Receipt:
     error: dict | None = None
 
 
+class Busy(Exception):  # noqa: N818 — a state, not a failure of the caller
+    """The inbox is full until the daemon's next pass; ``retry_after_s`` says when to retry."""
+
+    def __init__(self, reason: str, retry_after_s: int):
+        super().__init__(reason)
+        self.retry_after_s = retry_after_s
+
+
 class HttpChannel:
     """FlexChannel for the HTTP API of one building (``site_id``)."""
 
     def __init__(self, site_id: str, *, on_receive: Callable[[Incoming], None] | None = None,
                  clock: Callable[[], datetime] = lambda: datetime.now(UTC),
-                 max_records: int = 10_000):
+                 max_records: int = 10_000, max_pending: int = 1000,
+                 max_pending_bytes: int = 16_000_000, retry_after_s: int = 60):
         self.site_id, self.on_receive, self.clock = site_id, on_receive, clock
         self.max_records = max_records
+        self.max_pending, self.max_pending_bytes = max_pending, max_pending_bytes
+        self.retry_after_s = retry_after_s
+        self._pending_bytes = 0
         self.received = threading.Event()
         self._lock = threading.Lock()
         self._inbox: deque[Incoming] = deque()
@@ -66,11 +81,18 @@ class HttpChannel:
     # --- web side --------------------------------------------------------------------------------
     def submit(self, raw: bytes, *, kind: str, request_id: str | None, site_id: str,
                client: str = "") -> str:
-        """Queue a message for the daemon; returns its ``received_id``."""
+        """Queue a message for the daemon; returns its ``received_id``. :class:`Busy` when the
+        inbox is full (count or bytes)."""
         rid = str(uuid.uuid4())
         inc = Incoming(source=f"http:{client}", raw=raw, received_utc=self.clock(),
                        meta={"received_id": rid, "kind": kind, "request_id": request_id})
         with self._lock:
+            if (len(self._inbox) >= self.max_pending
+                    or self._pending_bytes + len(raw) > self.max_pending_bytes):
+                raise Busy(f"{len(self._inbox)} messages ({self._pending_bytes} bytes) are "
+                           "waiting for the building's next cycle; send again later",
+                           self.retry_after_s)
+            self._pending_bytes += len(raw)
             self._receipts[rid] = _Receipt(request_id, kind)
             self._trim(self._receipts)
             if request_id is not None:
@@ -141,6 +163,7 @@ class HttpChannel:
         with self._lock:
             items = list(self._inbox)
             self._inbox.clear()
+            self._pending_bytes = 0
             self.received.clear()
         return items
 

@@ -21,6 +21,14 @@ YAML (pydantic, unknown keys rejected); relative paths are resolved against the 
     site_id: building-1
     solve_deadline_s: 120
     grace_s: 180
+    dso_http:                              # optional: the DSO HTTP API, served by `run`
+      listen: 127.0.0.1                    # the address to bind (a LAN address for a DSO)
+      port: 8787
+      site_tokens_file: ${CREDENTIALS_DIRECTORY}/dso-tokens   # systemd LoadCredential=
+      max_pending: 1000                    # requests queued between two cycles (429 beyond)
+      max_pending_bytes: 16000000          # … and their bytes
+      max_body_bytes: 256000               # one request body (413 beyond)
+      docs: false                          # /openapi.json and /docs (token required) on/off
 
 Secrets are never here: database URL/password and PLC credentials come from the environment or
 credential files (see the historian mapping and point maps). Touches: reads the YAML file.
@@ -28,6 +36,7 @@ credential files (see the historian mapping and point maps). Touches: reads the 
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,9 +46,23 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from prosumer_daemon.errors import ConfigError
 
 
-class _Model(BaseModel):
+class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
+
+class DsoHttpConfig(_Strict):
+    """The DSO HTTP API of ``run`` (``adapters/dso/http_api.py``)."""
+
+    listen: str = Field("127.0.0.1", min_length=1)
+    port: int = Field(8787, ge=0, le=65535)  # 0: any free port (tests)
+    site_tokens_file: str = Field(min_length=1)
+    max_pending: int = Field(1000, ge=1, le=100_000)
+    max_pending_bytes: int = Field(16_000_000, ge=1_000, le=1_000_000_000)
+    max_body_bytes: int = Field(256_000, ge=1_000, le=10_000_000)
+    docs: bool = False
+
+
+class _Model(_Strict):
     site: str
     historian: str
     points: list[str] = Field(min_length=1)
@@ -52,6 +75,7 @@ class _Model(BaseModel):
     site_id: str = Field("site", min_length=1, max_length=64)
     solve_deadline_s: float = Field(120.0, gt=0, le=600)
     grace_s: float = Field(180.0, gt=0, le=900)
+    dso_http: DsoHttpConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -69,6 +93,7 @@ class DaemonConfig:
     ev_schedule: Path | None = None
     write_journal: Path | None = None
     flex_state: Path | None = None
+    dso_http: DsoHttpConfig | None = None  # site_tokens_file resolved (variables expanded)
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -90,7 +115,16 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     def p(x: str | None) -> Path | None:
         return None if x is None else (Path(x) if Path(x).is_absolute() else base / x)
 
+    http = m.dso_http
+    if http is not None:
+        tokens = os.path.expandvars(http.site_tokens_file)
+        if "$" in tokens:
+            raise ConfigError(f"{path}: dso_http.site_tokens_file: {http.site_tokens_file!r} "
+                              "names an environment variable that is not set (under systemd, "
+                              "CREDENTIALS_DIRECTORY comes with LoadCredential=)",
+                              [("dso_http.site_tokens_file", "unset variable")])
+        http = http.model_copy(update={"site_tokens_file": str(p(tokens))})
     return DaemonConfig(path, p(m.site), p(m.historian), tuple(p(x) for x in m.points),
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,
                         m.solve_deadline_s, m.grace_s, p(m.ev_schedule), p(m.write_journal),
-                        p(m.flex_state))
+                        p(m.flex_state), http)

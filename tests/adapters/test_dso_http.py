@@ -187,16 +187,43 @@ def test_revocation_via_delete_and_the_delivery_report(api):
     assert answer(client, other)["status"]["status"] == "SUCCEEDED"
 
 
-def test_openapi_is_served(api):
+def test_openapi_and_docs_are_off_by_default(api):
     client, _, _ = api
-    doc = client.get("/openapi.json").json()
-    for path in ("/v1/envelopes/latest", "/v1/requests", "/v1/requests/{request_id}",
-                 "/v1/requests/{request_id}/status", "/v1/requests/{request_id}/delivery"):
-        assert path in doc["paths"]
-    assert "HTTPBearer" in doc["components"]["securitySchemes"]
-    body = doc["paths"]["/v1/requests"]["post"]["requestBody"]["content"]["application/json"]
-    assert "power_kw" in body["schema"]["properties"]
-    assert client.get("/docs").status_code == 200
+    assert client.get("/openapi.json", headers=H).status_code == 404
+    assert client.get("/docs", headers=H).status_code == 404
+
+
+def test_openapi_and_docs_need_a_token_and_load_nothing_from_outside():
+    ch = HttpChannel(SITE, clock=lambda: T0)
+    app = create_app(ch, TokenStore.from_json(json.dumps(TOKENS)), docs=True)
+    with TestClient(app) as client:
+        assert client.get("/openapi.json").status_code == 401
+        assert client.get("/docs").status_code == 401
+        doc = client.get("/openapi.json", headers=H).json()
+        for path in ("/v1/envelopes/latest", "/v1/requests", "/v1/requests/{request_id}",
+                     "/v1/requests/{request_id}/status", "/v1/requests/{request_id}/delivery"):
+            assert path in doc["paths"]
+        assert "HTTPBearer" in doc["components"]["securitySchemes"]
+        body = doc["paths"]["/v1/requests"]["post"]["requestBody"]["content"][
+            "application/json"]
+        assert "power_kw" in body["schema"]["properties"]
+        page = client.get("/docs", headers=H)
+        assert page.status_code == 200 and "/v1/requests" in page.text
+        assert "power_kw" in page.text
+        assert "http://" not in page.text and "https://" not in page.text  # no CDN
+        assert "<script" not in page.text
+
+
+def test_a_full_inbox_answers_429_and_loses_nothing_queued():
+    ch = HttpChannel(SITE, clock=lambda: T0, max_pending=3, retry_after_s=42)
+    app = create_app(ch, TokenStore.from_json(json.dumps(TOKENS)))
+    with TestClient(app) as client:
+        codes = [post(client, req(rid=str(uuid.uuid4()))).status_code for _ in range(5)]
+        assert codes == [202, 202, 202, 429, 429]
+        r = post(client, req(rid=str(uuid.uuid4())))
+        assert r.headers["Retry-After"] == "42" and r.json()["detail"]["reason_code"] == "BUSY"
+        assert len(ch.receive()) == 3  # what was queued is all there
+        assert post(client, req(rid=str(uuid.uuid4()))).status_code == 202  # room again
 
 
 def test_tokens_never_reach_logs_or_error_bodies(api, caplog):

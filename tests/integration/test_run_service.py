@@ -74,10 +74,12 @@ def point_yaml(src: Path, dst: Path, **device) -> None:
 
 
 class Service:
-    """Everything ``serve`` needs, in ``tmp_path``; ``start`` brings up the simulated devices."""
+    """Everything ``serve`` needs, in ``tmp_path``; ``start`` brings up the simulated devices.
+    ``dso_http``: also serve the DSO HTTP API (on ``self.http_port``, token ``self.token``)."""
 
-    def __init__(self, tmp_path: Path, monkeypatch):
+    def __init__(self, tmp_path: Path, monkeypatch, dso_http: bool = False):
         self.tmp = tmp_path
+        self.dso_http = dso_http
         self.now = datetime.now(UTC)
         self.base = current_slot(self.now)
         inputs = shifted_inputs(self.now)
@@ -117,7 +119,18 @@ class Service:
             "points": ["plc.yaml", "inv.yaml"], "forecast_table": "forecasts.csv",
             "dso_folder": "dso", "status_file": "status.json", "site_id": "test-site",
             "write_journal": "state/write-journal.json",
-            "solve_deadline_s": 20, "grace_s": 30}))
+            "solve_deadline_s": 20, "grace_s": 30, **self._http()}))
+
+    def _http(self) -> dict:
+        if not self.dso_http:
+            return {}
+        from adapters.sim.plc_servers import free_port
+
+        self.http_port, self.token = free_port(), "test-token-" + "x" * 16
+        (self.tmp / "tokens.json").write_text(json.dumps({"tokens": [
+            {"name": "dso", "token": self.token, "sites": ["test-site"]}]}))
+        return {"dso_http": {"listen": "127.0.0.1", "port": self.http_port,
+                             "site_tokens_file": "tokens.json", "max_pending": 10}}
 
     def drain(self) -> list[str]:
         while True:
@@ -344,3 +357,51 @@ def test_once_prints_read_back_only_where_it_was_read(tmp_path, monkeypatch):
     assert hb.rstrip().endswith("not written") and svc.plc.values["heartbeat"] == 0
     sh = next(ln for ln in lines if ln.strip().startswith("p_sh_kw"))
     assert "plc1: ok (read back" in sh  # the others were written and read back
+
+
+def test_run_serves_the_dso_http_api_next_to_the_cycle(tmp_path, monkeypatch):
+    """A DSO over a real socket: the envelope is fetched, a request posted between two cycles
+    is answered by the next one, and its answer is polled — all from the running service."""
+    import httpx
+
+    svc = Service(tmp_path, monkeypatch, dso_http=True)
+    seen: dict = {}
+
+    def on_status(n):
+        base = f"http://127.0.0.1:{svc.http_port}"
+        auth = {"Authorization": f"Bearer {svc.token}"}
+        with httpx.Client(base_url=base, headers=auth, timeout=5.0) as c:
+            if n == 1:
+                assert httpx.get(f"{base}/v1/health").status_code == 200
+                assert httpx.get(f"{base}/v1/envelopes/latest").status_code == 401
+                assert c.get("/openapi.json").status_code == 404  # docs off by default
+                env = c.get("/v1/envelopes/latest").json()
+                i = 4
+                lo, hi = env["bands"][i][0]
+                start = datetime.fromisoformat(env["steps"][i]["start"].replace("Z", "+00:00"))
+                seen["rid"] = str(__import__("uuid").uuid4())
+                body = {"type": "FlexRequest", "schema_version": "1.0",
+                        "sent_at": datetime.now(UTC).isoformat(), "site_id": "test-site",
+                        "request_id": seen["rid"], "revision": 1,
+                        "envelope_id": env["envelope_id"], "window_start": start.isoformat(),
+                        "window_end": (start + SLOT).isoformat(),
+                        "power_kw": round((lo + hi) / 2, 3)}
+                r = c.post("/v1/requests", json=body)
+                assert r.status_code == 202, r.text
+                seen["receipt"] = r.json()["links"]["receipt"]
+            elif n == 2:
+                seen["answer"] = c.get(f"/v1/requests/{seen['rid']}").json()
+                seen["receipt_view"] = c.get(seen["receipt"]).json()
+
+    async def body(stack):
+        await svc.start(stack)
+        return await svc.serve(3, on_status)
+
+    assert run(body) == 3
+    answer = seen["answer"]["response"]
+    assert answer["result"] == "ACCEPTED", answer
+    assert seen["receipt_view"]["state"] == "ANSWERED"
+    st = json.loads((tmp_path / "status.json").read_text())
+    assert st["dso_http_port"] == svc.http_port
+    with pytest.raises(httpx.ConnectError):  # stopped with the service
+        httpx.get(f"http://127.0.0.1:{svc.http_port}/v1/health", timeout=1.0)
