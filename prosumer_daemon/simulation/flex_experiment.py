@@ -264,9 +264,8 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
                 "end_states": _end_states(df, r.end_utc, rooms),
                 "import_peak_after_kw": float(df[after]["p_gtb_kw"].max()) if after.any()
                 else None,
-                "baseline_import_peak_after_kw": float(
-                    np.max(c.baseline_kw[len(w):] + df[after]["p_fix_kw"].to_numpy(float)
-                           [: len(c.baseline_kw[len(w):])], initial=0.0)),
+                "baseline_import_peak_after_kw": _peak_after(c.baseline_kw[len(w):],
+                                                             df[after]["p_fix_kw"]),
             })
             lost = {rm: e["comfort_during_kh"][rm] + e["comfort_after_kh"][rm] for rm in rooms}
             if reference is not None:
@@ -289,6 +288,13 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
                 e["delivery_summary"] = reports[-1].summary.model_dump()
         out.append(e)
     return out
+
+
+def _peak_after(baseline_kw: np.ndarray, p_fix_kw: pd.Series) -> float:
+    """The committed baseline's import peak after the window (the run may end inside it)."""
+    fix = p_fix_kw.to_numpy(float)
+    n = min(len(baseline_kw), len(fix))
+    return float(np.max(baseline_kw[:n] + fix[:n], initial=0.0))
 
 
 def _below(df: pd.DataFrame, room: str) -> float:
