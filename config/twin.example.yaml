@@ -247,6 +247,20 @@ sensors:
   p_rel: 0.02                  # relative std of the PV and load meters
   dhw_draw_rel: 0.05           # relative std of the water meter
 
+# ------------------------------------------------------- battery inverter, grid-target mode
+# During a DSO window the battery inverter may hold the flexible assets' sum at the requested
+# power itself (a hybrid inverter in grid-setpoint mode with a meter on the flexible circuits).
+# It acts on a meter reading that is late and not exact, with a power loop that takes time and
+# a gradient limit; the twin averages that loop over each 1-min sub-step. Typical values (meter
+# update ≈ 1 s, loop settling a few seconds, ≈ 40 %/s of 5 kW, class 1 meter ±1 %); replace
+# them by a step-response test of the site's inverter.
+grid_target:
+  meter_delay_s: 1.0           # age of the reading the loop acts on [s]
+  response_tau_s: 2.0          # first-order time constant of the power loop [s]
+  ramp_kw_per_s: 2.0           # largest power change per second [kW/s]
+  meter_bias_rel: 0.01         # calibration error, drawn once per run (std, relative)
+  meter_noise_rel: 0.005       # noise of one reading (std, relative)
+
 # ---------------------------------------------------------------------- initial state
 # t_room_c: one value for every room or a mapping {room: °C}; t_slab_c likewise (null: as the
 # air); t_dhw_c: one value (uniform tank) or one per layer, bottom first.

@@ -649,6 +649,36 @@ def test_grid_target_mode_holds_the_flexible_sum():
                        load_ev_sessions(start, datetime(2021, 11, 19, tzinfo=UTC)), seed=3)
     rec = twin.step(TwinCommand(phi_sh_kw={"272": 1.0}, dhw_on=True, p_bat_kw=-5.0,
                                 p_flex_target_kw=1.5))
-    assert rec.p_net_kw - rec.p_fix_kw == pytest.approx(1.5, abs=1e-6)
+    err = rec.p_net_kw - rec.p_fix_kw - 1.5
+    assert 1e-6 < abs(err) < 0.02  # close, but with a real meter and loop: not exact
     free = twin.step(TwinCommand(phi_sh_kw={"272": 1.0}, dhw_on=True, p_bat_kw=0.0))
     assert abs(free.p_net_kw - free.p_fix_kw - 1.5) > 0.1
+
+
+def _grid_target_twin(params, **gt):
+    start = datetime(2021, 11, 18, 10, 0, tzinfo=UTC)
+    inputs = synthetic(start, 1.0, ghi=0.0, p_fix_kw=0.3)
+    return DigitalTwin(replace(params, grid_target=replace(params.grid_target, **gt)), start,
+                       inputs, [], seed=3)
+
+
+def test_grid_target_meter_bias_moves_the_delivery(exact):
+    twin = _grid_target_twin(exact, meter_delay_s=0.0, response_tau_s=0.0, ramp_kw_per_s=1e6,
+                             meter_bias_rel=0.02, meter_noise_rel=0.0)
+    e = twin._meter_bias
+    assert e != 0.0
+    rec = twin.step(TwinCommand(p_flex_target_kw=2.0))  # steady loads: only the meter errs
+    assert rec.p_net_kw - rec.p_fix_kw == pytest.approx(2.0 / (1.0 + e), abs=1e-6)
+
+
+def test_grid_target_loop_lags_load_changes(exact):
+    """SH valves switching within the PWM period: a loop that acts late misses part of each
+    change in the sub-step it happens; without delay, response time and ramp it misses none."""
+    cmd = TwinCommand(phi_sh_kw={"272": 0.9, "273": 0.5}, p_flex_target_kw=3.0)
+    ideal = _grid_target_twin(exact, meter_delay_s=0.0, response_tau_s=0.0, ramp_kw_per_s=1e6,
+                              meter_bias_rel=0.0, meter_noise_rel=0.0)
+    slow = _grid_target_twin(exact, meter_delay_s=5.0, response_tau_s=20.0, ramp_kw_per_s=0.5,
+                             meter_bias_rel=0.0, meter_noise_rel=0.0)
+    a, b = ideal.step(cmd), slow.step(cmd)
+    assert a.p_net_kw - a.p_fix_kw == pytest.approx(3.0, abs=1e-6)
+    assert abs(b.p_net_kw - b.p_fix_kw - 3.0) > 0.01

@@ -156,6 +156,7 @@ def to_twin_params(c: TwinCfg) -> tp.TwinParams:
         ev=_storage(c.ev),
         pv=tp.PvTwinParams(**c.pv.model_dump()),
         sensors=tp.SensorNoise(**c.sensors.model_dump()),
+        grid_target=tp.GridTargetParams(**c.grid_target.model_dump()),
         initial=tp.InitialState(
             t_room_c=_per_room(ini.t_room_c, names),
             t_slab_c=_per_room(ini.t_slab_c, names),

@@ -203,6 +203,30 @@ class StorageTwinParams:
 
 
 @dataclass(frozen=True)
+class GridTargetParams:
+    """The battery inverter's local grid-target mode during a DSO window: a hybrid inverter in
+    grid-setpoint mode with its own meter on the flexible circuits (what the paper's P counts:
+    everything but the uncontrolled loads, as the field site meters them). Each second it reads
+    the meter and moves its power so the metered sum meets the target; here that loop is
+    averaged over each twin sub-step (``dt_s``) instead of being perfect.
+
+    ``meter_delay_s``: age of the reading the loop acts on (smart-meter update and Modbus/bus
+    polling, 0.2–2 s); ``response_tau_s``: first-order time constant of the inverter's power
+    loop; ``ramp_kw_per_s``: its largest power change per second (gradient limit);
+    ``meter_bias_rel``: the meter's calibration error, drawn once per run (seeded, std; an
+    accuracy class 1 meter, IEC 62053-21, is within ±1 %); ``meter_noise_rel``: white noise of
+    one reading (std, relative). Defaults: typical of hybrid inverters with an external meter
+    (meter update ≈ 1 s, loop settling a few seconds, ramp ≈ 40 %/s of 5 kW); replace them by a
+    step-response measurement of the site's inverter where one exists."""
+
+    meter_delay_s: float = 1.0
+    response_tau_s: float = 2.0
+    ramp_kw_per_s: float = 2.0
+    meter_bias_rel: float = 0.01
+    meter_noise_rel: float = 0.005
+
+
+@dataclass(frozen=True)
 class PvTwinParams:
     """PV chain: solar position (NOAA), Erbs decomposition, isotropic transposition, ASHRAE beam
     IAM, Faiman cell temperature, PVWatts DC and inverter. See ``twin.solar``."""
@@ -268,6 +292,7 @@ class TwinParams:
     sensors: SensorNoise = field(default_factory=SensorNoise)
     dt_s: int = 60
     pwm_period_min: int = 15
+    grid_target: GridTargetParams = field(default_factory=GridTargetParams)
 
     @property
     def room_names(self) -> tuple[str, ...]:
@@ -277,8 +302,9 @@ class TwinParams:
         """The same plant with exact sensors and actuators (no noise, bias or actuation error)."""
         sh = replace(self.space_heating, actuation=ActuationError())
         hp = replace(self.dhw.heat_pump, actuation=ActuationError())
+        gt = replace(self.grid_target, meter_bias_rel=0.0, meter_noise_rel=0.0)
         return replace(self, sensors=SensorNoise(), space_heating=sh,
-                       dhw=replace(self.dhw, heat_pump=hp))
+                       dhw=replace(self.dhw, heat_pump=hp), grid_target=gt)
 
     def without_disturbances(self) -> TwinParams:
         """The same plant without window events, random airing and day-to-day gain variation."""

@@ -212,6 +212,14 @@ class PvCfg(_M):
     eta_inv_nom: Eff = 0.96
 
 
+class GridTargetCfg(_M):
+    meter_delay_s: NonNeg = 1.0
+    response_tau_s: NonNeg = 2.0
+    ramp_kw_per_s: Pos = 2.0
+    meter_bias_rel: Annotated[Num, require(lambda v: 0 <= v < 0.2, "must be in [0, 0.2)")] = 0.01
+    meter_noise_rel: Annotated[Num, require(lambda v: 0 <= v < 0.5, "must be in [0, 0.5)")] = 0.005
+
+
 class SensorsCfg(_M):
     t_room_c: NonNeg = 0.0
     t_dhw_c: NonNeg = 0.0
@@ -242,4 +250,5 @@ class TwinCfg(_M):
     ev: StorageCfg
     pv: PvCfg
     sensors: SensorsCfg = SensorsCfg()
+    grid_target: GridTargetCfg = GridTargetCfg()
     initial: InitialCfg

@@ -46,6 +46,7 @@ REQUIRED_COLUMNS = ("t_amb_c", "ghi_w_per_m2", "p_fix_kw", "dhw_draw_l")
 STREAM_SENSOR = 1
 STREAM_ACTUATION = 2
 STREAM_BIAS = 3
+STREAM_METER = 4
 
 
 class EvSessionLike(Protocol):
@@ -193,6 +194,9 @@ class DigitalTwin:
             raise InputError(f"initial t_dhw_c needs 1 or {p.dhw.layers} values")
         self._tank = StratifiedTank(p.dhw, mix_inversions(layers))
         self._bat = Storage(p.battery, init.soc_bat_pct)
+        self._p_bat_prev = 0.0  # the battery's power in the last sub-step (grid-target loop)
+        self._meter_bias = p.grid_target.meter_bias_rel * float(
+            np.random.default_rng([self.seed, STREAM_METER]).standard_normal())
         self._ev = Storage(p.ev, init.soc_ev_pct)
         self._phi_on = np.array([r.phi_on_kw for r in p.rooms])
         self._dhw_locked = self._tank.t_condenser_c >= p.dhw.heat_pump.t_cutout_c
@@ -373,14 +377,34 @@ class DigitalTwin:
             p_pv = -min(p_avail, limit)
             if cmd.p_flex_target_kw is None:
                 p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
-            else:  # the inverter holds the flexible assets' sum at the target, within its limits
-                p_bat = self._bat.advance(cmd.p_flex_target_kw - (p_sh + p_dhw + p_ev + p_pv),
-                                          dt_h)
+            else:  # the inverter's grid-target loop, with its meter and dynamics
+                p_bat = self._bat.advance(self._grid_target_power(
+                    cmd.p_flex_target_kw, p_sh + p_dhw + p_ev + p_pv, k), dt_h)
+            self._p_bat_prev = p_bat
             p_fix = float(self._p_fix[i])
             net = p_sh + p_dhw + p_bat + p_ev + p_pv + p_fix
             acc.add(phi, p_sh, phi_dhw, p_dhw, p_bat, p_ev, p_pv, p_avail, p_fix, net, t_amb,
                     v_mix)
         self._k += n_period
+
+    def _grid_target_power(self, target_kw: float, others_kw: float, k: int) -> float:
+        """The battery's mean power over one sub-step in grid-target mode (``GridTargetParams``).
+
+        The loop makes the *metered* flexible sum meet the target: with a meter error e the
+        battery settles at target/(1 + e) − others. It starts from the previous sub-step's power,
+        acts ``meter_delay_s`` late, approaches with ``response_tau_s`` and at most
+        ``ramp_kw_per_s``; the mean over the sub-step keeps the part of the change it missed."""
+        g = self.params.grid_target
+        dt = float(self.params.dt_s)
+        z = np.random.default_rng([self.seed, STREAM_METER, k]).standard_normal()
+        e = self._meter_bias + g.meter_noise_rel * float(z) / np.sqrt(max(dt, 1.0))
+        ideal = target_kw / (1.0 + e) - others_kw
+        prev = self._p_bat_prev
+        change = ideal - prev
+        ramp_s = abs(change) / g.ramp_kw_per_s
+        late_s = g.meter_delay_s + g.response_tau_s + 0.5 * ramp_s
+        missed = min(late_s / dt, 1.0)  # share of the change missing from the sub-step's mean
+        return ideal - missed * change
 
     def _draw_in_substep(self, i: int, s: int) -> float:
         """Mixed tap water [L] drawn in sub-step ``s`` of interval ``i``."""
