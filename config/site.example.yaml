@@ -179,3 +179,6 @@ flex:                          # flexibility envelope and DSO requests (optional
   tolerance_kw: 0.5            # default tracking tolerance of a request [kW]
   rebound_horizon_h: 3.0       # delivery is watched this long after a window for rebound
   envelope_validity_min: 30    # an envelope expires this long after its cycle
+  grid_target_mode: true       # the battery inverter holds an accepted window's power locally
+                               # (needs p_flex_target_kw + flex_target_enable in its point map);
+                               # false: 15-min setpoints only (see README)

@@ -282,6 +282,11 @@ def guard_for(site: SiteParams, point_maps) -> object:
     limits = limits_from_site(site, pv_max if pv_max is not None else 0.0)
     if pv_max is None:
         limits.pop("p_pv_limit_kw")
+    if any("p_flex_target_kw" in pm.points for pm in point_maps):  # grid-target mode
+        b, ev = site.battery, site.ev
+        limits["p_flex_target_kw"] = (
+            -(b.p_ds_max_kw + ev.p_ds_max_kw + (pv_max or 0.0)),
+            site.space_heating.p_max_kw + site.dhw.p_max_kw + b.p_ch_max_kw + ev.p_ch_max_kw)
     for pm in point_maps:
         for name, p in pm.points.items():
             if name in limits:

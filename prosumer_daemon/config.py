@@ -319,6 +319,7 @@ class FlexConfig(_Strict):
     rebound_horizon_h: Annotated[Num, require(lambda v: 0 <= v <= 24, "must be in [0, 24] h")
                                  ] = 3.0
     envelope_validity_min: AtLeastOne = 30
+    grid_target_mode: bool = True
 
 
 class SiteConfig(_Strict):
@@ -511,7 +512,8 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         min_lead_time_min=int(cfg.flex.min_lead_time_min),
                         tolerance_kw=cfg.flex.tolerance_kw,
                         rebound_horizon_h=cfg.flex.rebound_horizon_h,
-                        envelope_validity_min=int(cfg.flex.envelope_validity_min)),
+                        envelope_validity_min=int(cfg.flex.envelope_validity_min),
+                        grid_target_mode=cfg.flex.grid_target_mode),
     )
 
 

@@ -174,7 +174,10 @@ class FlexParams:
     not buy comfort violations; ``min_lead_time_min``: a request must start at least this long
     after it arrives; ``tolerance_kw``: default tracking tolerance; ``rebound_horizon_h``: how long
     after a window delivery is watched for rebound; ``envelope_validity_min``: an envelope's
-    lifetime after its cycle.
+    lifetime after its cycle; ``grid_target_mode``: during an accepted window the battery
+    inverter holds the flexible sum at the requested power itself (its grid-setpoint mode; the
+    inverter's point map must have ``p_flex_target_kw`` and ``flex_target_enable``); off: the
+    15-min setpoints are followed open loop.
     """
 
     rho_h: float = 6.0
@@ -183,6 +186,7 @@ class FlexParams:
     tolerance_kw: float = 0.5
     rebound_horizon_h: float = 3.0
     envelope_validity_min: int = 30
+    grid_target_mode: bool = True
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ class Envelope:
     upper_kwh: np.ndarray
     lower_kwh: np.ndarray
     baseline_cum_kwh: np.ndarray
+    ci_g_per_kwh: np.ndarray | None = None  # the planned carbon intensity per quarter hour
 
     @property
     def id(self) -> uuid.UUID:
@@ -109,5 +110,16 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBou
         bounds_clamped={"clamped": bool(fine_clamped), "boundaries": fine_clamped},
         accepted_requests=list(accepted),
     )
+    ci = _quarter_hours(np.asarray(fc.ci_g_per_kwh, float), fc.dt_base_min, n)
     return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=baseline, p_min_kw=p_min,
-                    p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base_cum)
+                    p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base_cum,
+                    ci_g_per_kwh=ci)
+
+
+def _quarter_hours(values: np.ndarray, dt_base_min: int, n: int) -> np.ndarray:
+    """Base-step values as n quarter-hour means (a 15-min base step: the first n)."""
+    per = max(1, int(round(15 / dt_base_min)))
+    v = values[: n * per]
+    if len(v) < n * per:
+        v = np.concatenate([v, np.full(n * per - len(v), v[-1] if len(v) else np.nan)])
+    return v.reshape(n, per).mean(axis=1)

@@ -517,6 +517,10 @@ class DeliverySummary(_Model):
     rebound_kwh: float | None = Field(default=None,
                                       description="Σ (measured − baseline)·Δt after the window")
     performance_ratio: float | None = None
+    emission_delta_kg: float | None = Field(
+        default=None, description="Σ (measured − baseline)·Δt·CI over window and rebound [kg "
+        "CO₂-eq] at the planned carbon intensity: what the delivery cost in emissions against "
+        "the committed baseline (positive: more)")
 
 
 class FlexDeliveryReport(_Message):

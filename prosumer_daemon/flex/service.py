@@ -69,6 +69,7 @@ class Commitment:
     measured: dict[datetime, float] = field(default_factory=dict)
     reported: bool = False
     abort_reason: str = ""
+    ci_g_per_kwh: np.ndarray | None = None  # planned carbon intensity over window + rebound
 
     @property
     def start(self) -> datetime:
@@ -228,7 +229,9 @@ class FlexService:
         rebound = int(round(self.flex.rebound_horizon_h * 4))
         k_end = min(j + rebound, env.n)
         committed = env.baseline_kw[i:k_end]
-        self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id)
+        ci = None if env.ci_g_per_kwh is None else env.ci_g_per_kwh[i:k_end].copy()
+        self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id,
+                                                      ci_g_per_kwh=ci)
         resp = self._reply(req, now, "ACCEPTED", None,
                            f"accepted: hold {p:g} kW ± {tol:g} kW", env, committed=committed)
         self._status(self.commitments[req.request_id], now, "SCHEDULED")
@@ -335,6 +338,7 @@ class FlexService:
             "deficiency_kwh": sum(x["deficiency_kw"] * 0.25 for x in intervals),
             "rebound_kwh": sum(max(x["delivered_kw"], 0.0) * 0.25 for x in rebound),
             "performance_ratio": (del_kwh / req_kwh) if abs(req_kwh) > 1e-9 else None,
+            "emission_delta_kg": _emission_delta_kg(intervals + rebound, c.ci_g_per_kwh),
         }
         return FlexDeliveryReport(sent_at=now, site_id=self.site_id, request_id=c.key,
                                   revision=c.request.revision, envelope_id=c.envelope_id,
@@ -366,6 +370,8 @@ class FlexService:
                 "measured": [[_iso(t), float(v)] for t, v in sorted(c.measured.items())],
                 "reported": bool(c.reported),
                 "abort_reason": c.abort_reason,
+                "ci_g_per_kwh": (None if c.ci_g_per_kwh is None
+                                 else [float(v) for v in c.ci_g_per_kwh]),
             } for c in self.commitments.values()],
         }
 
@@ -442,7 +448,9 @@ class FlexService:
                 request=req, tolerance_kw=float(entry.tolerance_kw),
                 baseline_kw=np.array(entry.baseline_kw, dtype=float),
                 envelope_id=entry.envelope_id, state=entry.state.value, measured=measured,
-                reported=entry.reported, abort_reason=entry.abort_reason)
+                reported=entry.reported, abort_reason=entry.abort_reason,
+                ci_g_per_kwh=(None if entry.ci_g_per_kwh is None
+                              else np.array(entry.ci_g_per_kwh, dtype=float)))
         return responses, commitments, snap.sequence
 
     def prune(self, now: datetime, keep_days: float = 7.0) -> int:
@@ -487,6 +495,7 @@ class _CommitmentDoc(_Doc):
     measured: list[tuple[UtcDatetime, float]]
     reported: bool
     abort_reason: str
+    ci_g_per_kwh: list[float] | None = Field(default=None, max_length=MAX_STEPS)  # optional
 
 
 class _Snapshot(_Doc):
@@ -512,6 +521,17 @@ def _describe(err: ValidationError, limit: int = 5) -> str:
     if len(problems) > limit:
         lines.append(f"… and {len(problems) - limit} more")
     return "; ".join(lines)
+
+
+def _emission_delta_kg(rows: list[dict], ci: np.ndarray | None) -> float | None:
+    """Σ (measured − baseline)·Δt·CI over window and rebound [kg]: what delivering (and
+    rebounding) cost in emissions against the committed baseline, at the planned carbon
+    intensity; positive means the request made the building emit more. It counts a change of
+    flexible power as a change of import (an approximation where the building exports)."""
+    if ci is None or len(ci) < len(rows) or not np.all(np.isfinite(ci[: len(rows)])):
+        return None
+    return float(sum(r["delivered_kw"] * 0.25 * float(ci[k]) for k, r in enumerate(rows))
+                 / 1000.0)
 
 
 def _iso(t: datetime) -> str:

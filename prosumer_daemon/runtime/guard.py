@@ -15,7 +15,9 @@ Points (units in the names; signs of ``Setpoints``: battery/EV charge > 0): ``ph
 (thermal), ``p_sh_kw``, ``dhw_on`` (bool), ``p_dhw_kw``, ``p_bat_kw``, ``p_ev_kw``,
 ``p_pv_limit_kw`` (None in the setpoints = no limit = the point's max), ``heartbeat`` (uint32,
 +1 per cycle, wraps) and ``valid_until_epoch_s`` (the lease, UTC seconds since 1970, int).
-A numeric point needs limits; one without gets its safe default and a report, except
+With limits for ``p_flex_target_kw`` (an inverter with a grid-target mode), inside an accepted
+DSO window it carries the aggregate to hold and ``flex_target_enable`` is true; outside, 0 and
+false. A numeric point needs limits; one without gets its safe default and a report, except
 ``p_pv_limit_kw``, which is left out when it has no limits (a site without an inverter limit
 point; a curtailment request is then reported as ignored). A room with limits
 but missing from the setpoints gets its safe default too (so the PLC never keeps a stale value).
@@ -134,6 +136,15 @@ class Guard:
         for point, target in targets.items():
             values[point] = self._one(point, target, prev.get(point), notes)
         values["dhw_on"] = bool(setpoints.dhw_on)
+        if "p_flex_target_kw" in self.limits:  # the inverter's grid-target mode (DSO windows)
+            target = setpoints.p_flex_target_kw
+            lo, hi = self.limits["p_flex_target_kw"]
+            if target is not None and not math.isfinite(target):
+                notes.append(f"p_flex_target_kw: refused non-finite {target!r} -> mode off")
+                target = None
+            values["flex_target_enable"] = target is not None
+            values["p_flex_target_kw"] = 0.0 if target is None else min(max(float(target), lo),
+                                                                         hi)
         hb = prev.get("heartbeat")
         ok = isinstance(hb, int | float) and not isinstance(hb, bool) and math.isfinite(hb)
         values["heartbeat"] = (int(hb) + 1) % HEARTBEAT_MOD if ok else 1

@@ -162,10 +162,12 @@ def state_from(meas) -> PlantState:
                       ev_connected=bool(meas.ev_connected))
 
 
-def command_from(sp: Setpoints) -> TwinCommand:
+def command_from(sp: Setpoints, grid_target_mode: bool = True) -> TwinCommand:
+    """The twin's command; ``grid_target_mode`` False: the battery follows its 15-min setpoint
+    during DSO windows too (no local grid-target loop)."""
     return TwinCommand(phi_sh_kw=dict(sp.phi_sh_kw), dhw_on=sp.dhw_on, p_bat_kw=sp.p_bat_kw,
                        p_ev_kw=sp.p_ev_kw, p_pv_limit_kw=sp.p_pv_limit_kw,
-                       p_flex_target_kw=sp.p_flex_target_kw)
+                       p_flex_target_kw=sp.p_flex_target_kw if grid_target_mode else None)
 
 
 def setpoints_from_plan_step(plan: Plan, t0: datetime) -> Setpoints | None:
@@ -273,7 +275,7 @@ def run_loop(name: str, site: SiteParams, twin: DigitalTwin, scn: Scenario, inpu
                  ghi_w_per_m2=float(inputs.at[pd.Timestamp(t0), "ghi_w_per_m2"]))
         fc = fb.build(t0, hist)
         sp, level, solve_s, status = ctl.decide(state_from(meas), fc)
-        rec = twin.step(command_from(sp), 15)
+        rec = twin.step(command_from(sp, site.flex.grid_target_mode), 15)
         hist.put(t0, p_fix_kw=rec.p_fix_kw, dhw_draw_l=rec.dhw_draw_l, p_pv_kw=rec.p_pv_kw)
         if ctl.flex is not None:
             ctl.flex.after_step(t0, rec.p_net_kw - rec.p_fix_kw)
@@ -312,7 +314,7 @@ def run_history(site: SiteParams, twin: DigitalTwin, scn: Scenario, inputs: pd.D
         hist.put(t0, t_amb_c=float(inputs.at[pd.Timestamp(t0), "t_amb_c"]),
                  ghi_w_per_m2=float(inputs.at[pd.Timestamp(t0), "ghi_w_per_m2"]))
         sp, _, _, _ = ctl.decide(state_from(meas), fb.build(t0, hist))
-        rec = twin.step(command_from(sp), 15)
+        rec = twin.step(command_from(sp, site.flex.grid_target_mode), 15)
         hist.put(t0, p_fix_kw=rec.p_fix_kw, dhw_draw_l=rec.dhw_draw_l, p_pv_kw=rec.p_pv_kw)
         row = {"t": t0, "t_dhw_c": meas.t_dhw_avg_c, "phi_dhw_kw": rec.phi_dhw_kw,
                "p_dhw_kw": rec.p_dhw_kw, "dhw_on": float(sp.dhw_on and not rec.dhw_cutout),

@@ -153,3 +153,27 @@ def test_revocation(svc):
     unknown = svc.handle(revocation(uuid.uuid4()), T0)
     assert unknown.result == "REJECTED" and code(unknown) == "UNKNOWN_REQUEST"
     assert FlexRequest  # imported for the message model under test
+
+
+def test_delivery_report_carries_the_emission_cost_of_the_delivery():
+    from dataclasses import replace
+
+    import numpy as np
+
+    env = make_envelope()
+    ci = np.linspace(100.0, 300.0, env.n)
+    svc = make_service()
+    svc.publish(replace(env, ci_g_per_kwh=ci))
+    rid = uuid.uuid4()
+    svc.handle(req(start_h=1.0, hours=1.0, rid=rid), T0)
+    start = T0 + timedelta(hours=1)
+    base = np.asarray(svc.commitments[rid].baseline_kw)
+    rows = len(base)  # window + the rebound that fits the envelope
+    for k in range(rows):
+        t = start + k * timedelta(minutes=15)
+        svc.record(t, 0.0 if k < 4 else 1.5, t + timedelta(minutes=15))
+    svc.tick(start + timedelta(hours=1 + FlexParams().rebound_horizon_h))
+    (rep,) = [m for m in svc.drain() if m.type == "FlexDeliveryReport"]
+    meas = np.array([0.0] * 4 + [1.5] * (rows - 4))
+    want = float(np.sum((meas - base) * 0.25 * ci[4:4 + rows]) / 1000.0)
+    assert want != 0.0 and rep.summary.emission_delta_kg == pytest.approx(want)

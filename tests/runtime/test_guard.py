@@ -148,3 +148,18 @@ def test_property_limits_rate_heartbeat(seq):
         if prev is not None:
             assert r.values["heartbeat"] == (prev["heartbeat"] + 1) % HEARTBEAT_MOD
         prev = r.values
+
+
+def test_grid_target_mode_points_carry_the_window_target():
+    from dataclasses import replace
+
+    g = Guard({**LIMITS, "p_flex_target_kw": (-12.0, 14.0)}, RATES, BANDS)
+    out = g.apply(sp()).values
+    assert out["flex_target_enable"] is False and out["p_flex_target_kw"] == 0.0
+    inside = g.apply(replace(sp(), p_flex_target_kw=3.5)).values
+    assert inside["flex_target_enable"] is True and inside["p_flex_target_kw"] == 3.5
+    wild = g.apply(replace(sp(), p_flex_target_kw=40.0))
+    assert wild.values["p_flex_target_kw"] == 14.0
+    bad = g.apply(replace(sp(), p_flex_target_kw=math.nan))
+    assert bad.values["flex_target_enable"] is False and "non-finite" in bad.adjustments[0]
+    assert "p_flex_target_kw" not in guard().apply(sp()).values  # an inverter without the mode
