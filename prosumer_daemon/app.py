@@ -122,13 +122,15 @@ def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict
 
 def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *,
              start=None, days: int | None = None, seed: int | None = None,
-             flex_requests: tuple = (), dso_random: int = 0, progress=None) -> dict:
+             flex_requests: tuple = (), dso_random: int = 0, dso_boundary: bool = False,
+             grid_target: bool | None = None, progress=None) -> dict:
     """Run the virtual experiment and write kpis.json, timeseries.csv and figures.
 
     One controller: files in ``out_dir``; several (``--compare``): ``out_dir/<controller>/`` plus
     ``comparison.json``. Returns the comparison document.
     """
     import json
+    from dataclasses import replace
 
     from prosumer_daemon.simulation.experiment import run_experiment
     from prosumer_daemon.simulation.kpis import reduction_pct
@@ -137,10 +139,12 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
 
     scn = load_scenario(scenario, start=start, days=days, seed=seed)
     site = load_site(scn.site_path)
+    if grid_target is not None:  # the inverter's grid-target mode on/off for this run
+        site = replace(site, flex=replace(site.flex, grid_target_mode=grid_target))
     twin_params = load_twin_config(scn.twin_path)
     from prosumer_daemon.simulation.flex_experiment import RandomDso
 
-    rnd = RandomDso(dso_random, seed=scn.seed) if dso_random else None
+    rnd = RandomDso(dso_random, seed=scn.seed, boundary=dso_boundary) if dso_random else None
     exp = run_experiment(scn, site, twin_params, controllers, flex_requests=flex_requests,
                          random_dso=rnd, progress=progress)
     out = Path(out_dir)
@@ -213,7 +217,25 @@ def comparison_table(doc: dict) -> str:
             f"{k['ev_departure_shortfall_kwh']:>12.2f} "
             f"{'' if red is None else f'{red:+.1f} %':>11} "
             f"{'' if gap is None else f'{gap:+.1f} %':>10}")
+    for name, e in doc["controllers"].items():
+        f = e["kpis"].get("flex_summary")
+        if f:
+            rows.append(flex_line(name, f, e["kpis"].get("flex_emission_cost_kg")))
     return "\n".join(rows)
+
+
+def flex_line(name: str, f: dict, cost_kg: float | None) -> str:
+    """One controller's DSO figures: answers, delivery, over-/under-promise, costs."""
+    def rate(v):
+        return "n/a" if v is None else f"{100 * v:.0f} %"
+    return (f"{name}: DSO requests {f['requests']}, accepted {f['accepted']}, delivered ok "
+            f"{f['delivered_ok']}/{f['finished']}; over-promise {f['over_promised']} "
+            f"({rate(f.get('over_promise_rate'))}: under-delivered {f['under_delivered']}, "
+            f"at a comfort cost {f['delivered_at_comfort_cost']}); under-promise "
+            f"{f['under_promised']}/{f['rejected_by_envelope']} rejected by the envelope "
+            f"({rate(f.get('under_promise_rate'))}); comfort cost {f['comfort_cost_kh']:.2f} K·h"
+            + ("" if cost_kg is None else f"; emission cost of the flexibility "
+               f"{cost_kg:+.2f} kg"))
 
 
 def envelope_from_scenario(config: str | Path, t0_utc: datetime, *, site_id: str = "site",

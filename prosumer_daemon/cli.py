@@ -231,6 +231,11 @@ def simulate(
                  "defaults to 15:30 local on START's day"),
     dso_random: int = typer.Option(0, min=0, help="the emulated DSO sends this many random "
                                                  "requests (inside/outside the envelope)"),
+    dso_boundary: bool = typer.Option(False, help="sample the random requests on the "
+                                                  "envelope's edge (soundness measurement)"),
+    grid_target: bool | None = typer.Option(None, "--grid-target/--no-grid-target",
+                                            help="the battery inverter's grid-target mode "
+                                                 "during DSO windows (default: the site's)"),
 ) -> None:
     """Run the virtual experiment: controllers in closed loop with the digital twin."""
     from datetime import date
@@ -259,7 +264,9 @@ def simulate(
     requests = tuple(parse_flex_request(r) for r in flex_request)
     try:
         doc = root.simulate(scenario, names, out, start=d0, days=days, seed=seed,
-                            flex_requests=requests, dso_random=dso_random, progress=progress)
+                            flex_requests=requests, dso_random=dso_random,
+                            dso_boundary=dso_boundary, grid_target=grid_target,
+                            progress=progress)
     except (ProsumerError, ValueError) as err:
         _fail(err)
     typer.echo(root.comparison_table(doc))

@@ -6,6 +6,10 @@ Random requests inside the envelope take a start at least the lead time ahead, a
 bands allow and a power inside that band (shrunk by a margin so rounding cannot push it out).
 Outside requests either ask for more power than the limits (expect POWER_LIMIT) or hold a feasible
 power longer than f(τ, P) (expect OUTSIDE_ENVELOPE).
+
+:func:`sample_boundary` probes the envelope's edge instead (the soundness measurement): a power at
+a band's edge held exactly f(τ, P) (inside) or f(τ, P) + one step (outside), or a power just
+outside the band (outside).
 """
 
 from __future__ import annotations
@@ -81,6 +85,44 @@ def sample_request(env: dict, bands: Bands, rng: np.random.Generator, now: datet
             continue  # it could be held to the horizon's end: nothing longer to ask inside it
         return Planned(_request(env["site_id"], env["envelope_id"], start, f + 1, p, now,
                                 tolerance_kw), "OUTSIDE_ENVELOPE")
+    return None
+
+
+EDGE_KW = 0.2  # "just outside" a band
+
+
+def sample_boundary(env: dict, bands: Bands, rng: np.random.Generator, now: datetime, *,
+                    lead_steps: int = 2, max_steps: int = 16,
+                    busy: list[tuple[datetime, datetime]] = (),
+                    tolerance_kw: float | None = None) -> Planned | None:
+    """One request on the boundary of the envelope (see the module docstring)."""
+    t0 = datetime.fromisoformat(env["valid_from"].replace("Z", "+00:00"))
+    n = len(env["steps"])
+    lead = max(lead_steps, int(np.ceil((now - t0) / QUARTER)) + lead_steps)
+    starts = [i for i in range(lead, n - 1) if bands.bands[i]]
+    for _ in range(50):
+        if not starts:
+            return None
+        i = int(rng.choice(starts))
+        k_max = min(len(bands.bands[i]), max_steps, n - i)
+        k = int(rng.integers(1, k_max + 1))
+        lo, hi = bands.bands[i][k - 1]
+        edge = hi if rng.random() < 0.5 else lo
+        kind = int(rng.integers(0, 3))
+        if kind == 2:  # just outside the band, the band's own duration
+            p = edge + (EDGE_KW if edge == hi else -EDGE_KW)
+            steps, expect = k, "OUTSIDE_ENVELOPE"
+        else:
+            p = edge
+            f = duration_steps(bands, i, p)
+            steps, expect = (f, "ACCEPTED") if kind == 0 else (f + 1, "OUTSIDE_ENVELOPE")
+            if steps < 1 or i + steps > n:
+                continue
+        start = t0 + i * QUARTER
+        if any(start < e and s < start + steps * QUARTER for s, e in busy):
+            continue
+        return Planned(_request(env["site_id"], env["envelope_id"], start, steps, p, now,
+                                tolerance_kw), expect)
     return None
 
 

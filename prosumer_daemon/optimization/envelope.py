@@ -49,6 +49,8 @@ class EnergyBounds:
     clamped_upper: tuple[int, ...]
     clamped_lower: tuple[int, ...]
     solve_s: float
+    raw_upper_kwh: np.ndarray | None = None  # before the clamp to the baseline
+    raw_lower_kwh: np.ndarray | None = None
 
     @property
     def clamped(self) -> bool:
@@ -108,6 +110,7 @@ class EnvelopeProblems:
         base = np.concatenate([zero, np.cumsum(plan.p_flex_kw * dt)])
         up_bad = tuple(int(k) for k in np.flatnonzero(upper < base - CLAMP_TOL_KWH))
         lo_bad = tuple(int(k) for k in np.flatnonzero(lower > base + CLAMP_TOL_KWH))
+        raw_upper, raw_lower = upper, lower
         upper, lower = np.maximum(upper, base), np.minimum(lower, base)
         s, ev = self.site, self.site.ev
         p_max = (s.space_heating.p_max_kw + s.dhw.p_max_kw + s.battery.p_ch_max_kw
@@ -117,4 +120,4 @@ class EnvelopeProblems:
             boundary_h=self.grid.boundary_h, upper_kwh=upper, lower_kwh=lower,
             baseline_cum_kwh=base, p_up_kw=p_up, p_down_kw=p_down, p_min_kw=p_min,
             p_max_kw=p_max, clamped_upper=up_bad, clamped_lower=lo_bad,
-            solve_s=time.perf_counter() - t)
+            solve_s=time.perf_counter() - t, raw_upper_kwh=raw_upper, raw_lower_kwh=raw_lower)

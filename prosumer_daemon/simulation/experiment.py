@@ -194,7 +194,8 @@ class LoopController:
         self.main = self.rules if name == "baseline" else MpcController(site)
         self.last_plan: Plan | None = None
         wants = bool(flex_requests) or random_dso is not None
-        self.flex = (FlexAgent(site, self.main, list(flex_requests), random_dso=random_dso)
+        self.flex = (FlexAgent(site, self.main, list(flex_requests), random_dso=random_dso,
+                               check_rejections=random_dso is not None)
                      if wants and self.main is not self.rules else None)
 
     def decide(self, state: PlantState, fc: Forecasts) -> tuple[Setpoints, str, float, str]:
@@ -457,6 +458,9 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
                               copy.deepcopy(hist), scn.start_utc, scn.end_utc)
             k["without_requests"] = {key: kpis(ref, list(site.room_names), 0.25)[key]
                                      for key in ("emission_kg", "comfort_kh", "import_kwh")}
+            # what delivering the flexibility cost in emissions (the DSO sees it per request
+            # in the delivery reports, against the committed baseline)
+            k["flex_emission_cost_kg"] = k["emission_kg"] - k["without_requests"]["emission_kg"]
             flex = flex_kpis(loop.flex, df, list(site.room_names), reference=ref)
             k["flex"] = flex
             k["flex_summary"] = flex_summary(flex)

@@ -31,6 +31,7 @@ MAX_ROOM_EXTRA_KH = 0.25
 MAX_TANK_EXTRA_KH = 0.5
 # a delivered request "kept comfort" if no room lost more than this during its window + rebound
 COMFORT_KEPT_KH = 0.1
+HARD_TOL_KW = 0.01  # "the request as a hard constraint" in the under-promise check
 ENVELOPE_TIMES_KEEP = 10_000  # FlexAgent.envelope_s: the last envelope timings (≈ 100 days)
 
 
@@ -57,12 +58,14 @@ class ScriptedRequest:
 @dataclass(frozen=True)
 class RandomDso:
     """The emulated DSO sending ``count`` random requests, one every ``every_h`` hours from the
-    first cycle, ``inside_share`` of them sampled inside the current envelope (seeded)."""
+    first cycle, ``inside_share`` of them sampled inside the current envelope (seeded).
+    ``boundary``: sample on the envelope's edge instead (``dso_emulator.sample_boundary``)."""
 
     count: int
     seed: int = 0
     every_h: float = 6.0
     inside_share: float = 0.75
+    boundary: bool = False
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,9 @@ class RequestLog:
     reason: str = ""
     envelope_duration_h: float | None = None
     response_s: float | None = None  # request received → new setpoints
+    # rejected by the envelope (OUTSIDE_ENVELOPE, POWER_LIMIT): would the verification solve,
+    # with the request as a hard constraint, have found it feasible? (the under-promise check)
+    verification_feasible: bool | None = None
 
 
 @dataclass
@@ -96,6 +102,7 @@ class FlexAgent:
     service: FlexService = field(init=False)
     logs: list[RequestLog] = field(default_factory=list)
     envelopes: int = 0
+    check_rejections: bool = False  # re-check envelope rejections by a verification solve
     envelope_s: deque[float] = field(
         default_factory=lambda: deque(maxlen=ENVELOPE_TIMES_KEEP))
 
@@ -128,6 +135,23 @@ class FlexAgent:
         self.envelope_s.append(time.perf_counter() - t)
         return env
 
+    def _verification(self, start: datetime, end: datetime, p: float, tol: float
+                      ) -> tuple[str | None, Plan | None]:
+        """The verification solve and its comfort check: (problem or None, plan)."""
+        try:
+            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol,
+                                   accepted=self._windows())
+        except SolveError as err:
+            return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}", None
+        with_req, without = deficit_kh(plan), deficit_kh(self._plan)
+        for name, kh in with_req.items():
+            extra = kh - without[name]
+            limit = MAX_TANK_EXTRA_KH if name == "dhw" else MAX_ROOM_EXTRA_KH
+            if extra > limit:
+                what = "the tank" if name == "dhw" else f"room {name}"
+                return f"{what} would lose {extra:.2f} K·h more comfort than without it", plan
+        return None, plan
+
     def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
         """Re-verify with the request as a hard constraint, together with every request accepted
         so far — earlier ones of the same batch included (the service registers an accepted
@@ -135,20 +159,10 @@ class FlexAgent:
         comfort the plan without it would not lose. An accepted request's verification plan
         becomes the plan the next request is compared with, and the cycle's plan
         (``verified_plan``): no second solve."""
-        try:
-            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol,
-                                   accepted=self._windows())
-        except SolveError as err:
-            return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}"
-        with_req, without = deficit_kh(plan), deficit_kh(self._plan)
-        for name, kh in with_req.items():
-            extra = kh - without[name]
-            limit = MAX_TANK_EXTRA_KH if name == "dhw" else MAX_ROOM_EXTRA_KH
-            if extra > limit:
-                what = "the tank" if name == "dhw" else f"room {name}"
-                return f"{what} would lose {extra:.2f} K·h more comfort than without it"
-        self._plan = self.verified_plan = plan
-        return None
+        problem, plan = self._verification(start, end, p, tol)
+        if problem is None:
+            self._plan = self.verified_plan = plan
+        return problem
 
     def after_plan(self, state: PlantState, fc: Forecasts, plan: Plan) -> Plan:
         """Publish this cycle's envelope, take the requests due, re-solve if one was accepted."""
@@ -174,6 +188,12 @@ class FlexAgent:
             resp = self.service.request(_as_request(msg), t0)
             log.decision, log.reason = resp.result, resp.reason
             log.reason_code = resp.reason_code.value if resp.reason_code else None
+            if log.reason_code in ("OUTSIDE_ENVELOPE", "POWER_LIMIT") and self.check_rejections:
+                # the request held hard (the envelope is for the exact power, the tolerance
+                # is the delivery's): could the building have done it, comfort kept?
+                problem, _ = self._verification(r.start_utc, r.end_utc, r.power_kw,
+                                                HARD_TOL_KW)
+                log.verification_feasible = problem is None
             if resp.result == "ACCEPTED":
                 accepted = True
                 self.mpc.set_windows(self._windows())
@@ -192,12 +212,15 @@ class FlexAgent:
             self._next_random = t0
         if t0 < self._next_random:
             return
-        from prosumer_daemon.flex.dso_emulator import sample_request
+        from prosumer_daemon.flex.dso_emulator import sample_boundary, sample_request
 
-        inside = self._rng.random() < d.inside_share
         busy = [(s, e) for s, e, _, _ in self.service.windows()]
-        p = sample_request(env.message.model_dump(mode="json"), env.bands, self._rng, t0,
-                           inside=inside, busy=busy)
+        doc = env.message.model_dump(mode="json")
+        if d.boundary:
+            p = sample_boundary(doc, env.bands, self._rng, t0, busy=busy)
+        else:
+            inside = self._rng.random() < d.inside_share
+            p = sample_request(doc, env.bands, self._rng, t0, inside=inside, busy=busy)
         self._next_random = t0 + timedelta(hours=d.every_h)
         if p is None:
             return
@@ -240,7 +263,8 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
              (log.decision if log.decision == "ACCEPTED" else log.reason_code) == log.expect,
              "decision": log.decision, "reason_code": log.reason_code, "reason": log.reason,
              "envelope_duration_h": log.envelope_duration_h,
-             "request_to_setpoints_s": log.response_s}
+             "request_to_setpoints_s": log.response_s,
+             "verification_feasible": log.verification_feasible}
         c = agent.service.commitments.get(log.request_id)
         if c is not None:
             win = (starts >= r.start_utc) & (starts < r.end_utc)
@@ -332,7 +356,21 @@ def flex_summary(entries: list[dict]) -> dict:
     done = [e for e in acc if e.get("state") in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")]
     good = [e for e in done if e.get("delivered_within_tolerance") and e.get("comfort_kept")]
     judged = [e for e in entries if e.get("as_expected") is not None]
+    by_envelope = [e for e in entries if e["reason_code"] in ("OUTSIDE_ENVELOPE", "POWER_LIMIT")]
+    checked = [e for e in by_envelope if e.get("verification_feasible") is not None]
+    under = [e for e in checked if e["verification_feasible"]]
+    lost = [max(e["comfort_lost_vs_without_kh"].values()) for e in done
+            if e.get("comfort_lost_vs_without_kh")]
     return {"requests": len(entries), "accepted": len(acc), "finished": len(done),
             "delivered_ok": len(good),
             "delivered_ok_share": (len(good) / len(done)) if done else None,
+            # accepted and finished, but not delivered within tolerance with comfort kept
+            "over_promised": len(done) - len(good),
+            "over_promise_rate": ((len(done) - len(good)) / len(done)) if done else None,
+            "under_delivered": sum(not e.get("delivered_within_tolerance") for e in done),
+            "delivered_at_comfort_cost": sum(not e.get("comfort_kept") for e in done),
+            "comfort_cost_kh": float(sum(max(v, 0.0) for v in lost)),
+            # rejected by the envelope, though the verification solve finds them feasible
+            "rejected_by_envelope": len(by_envelope), "under_promised": len(under),
+            "under_promise_rate": (len(under) / len(checked)) if checked else None,
             "as_expected": sum(bool(e["as_expected"]) for e in judged), "judged": len(judged)}

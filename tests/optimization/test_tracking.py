@@ -86,7 +86,10 @@ _ENV = EnvelopeProblems(_S, _CTL.grid)
        ghi=st.floats(0.0, 500.0))
 def test_energy_bounds_contain_the_mpc_trajectory(hour, t_room, t_dhw, soc_bat, soc_ev, plugged,
                                                    ghi):
-    """Property: E↓ ≤ baseline ≤ E↑ and E↓ ≤ E↑ at every boundary, for random states."""
+    """Property on the solved (unclamped) bounds: E↓ ≤ E↑ at every boundary; where a bound
+    crosses the baseline (the relaxation with the bound objectives may: seen up to 0.6 kWh) the
+    crossing is reported in ``clamped_*`` and only there is the published bound the baseline
+    (the baseline itself is a feasible trajectory, so the clamp never promises more)."""
     s, ctl, env = _S, _CTL, _ENV
     t0 = datetime(2021, 11, 15, hour, tzinfo=UTC)
     conn = np.r_[np.ones(plugged), np.zeros(96 - plugged)]
@@ -96,13 +99,33 @@ def test_energy_bounds_contain_the_mpc_trajectory(hour, t_room, t_dhw, soc_bat, 
     plan = ctl.make_step(st_, fc)
     assert env.is_dpp()
     b = env.bounds(prepare_inputs(s, ctl.grid, st_, fc), plan)
-    assert np.all(b.lower_kwh <= b.baseline_cum_kwh + 1e-6)
-    assert np.all(b.baseline_cum_kwh <= b.upper_kwh + 1e-6)
+    raw_up, raw_lo, base = b.raw_upper_kwh, b.raw_lower_kwh, b.baseline_cum_kwh
+    assert np.all(raw_lo <= raw_up + 1e-6)
+    crossed_up = set(np.flatnonzero(raw_up < base - 1e-6).tolist())
+    crossed_lo = set(np.flatnonzero(raw_lo > base + 1e-6).tolist())
+    assert crossed_up <= set(b.clamped_upper) and crossed_lo <= set(b.clamped_lower)
+    keep_up = np.setdiff1d(np.arange(len(base)), list(b.clamped_upper))
+    np.testing.assert_allclose(b.upper_kwh[keep_up], raw_up[keep_up], atol=1e-5)
     assert np.all(b.lower_kwh <= b.upper_kwh + 1e-9)
     assert b.upper_kwh[0] == b.lower_kwh[0] == 0.0
     assert np.all(b.p_min_kw <= b.p_down_kw + 1e-5) and np.all(b.p_up_kw <= b.p_max_kw + 1e-5)
     # the bounds are really apart: the battery alone gives kWh of room within the first hour
     assert b.upper_kwh[4] - b.lower_kwh[4] > 1.0
+
+
+def test_bounds_that_cannot_contain_a_baseline_say_so():
+    """A 'plan' consuming 20 kW more than the building can: the solved E↑ lies below it by
+    construction, the crossing is reported at every boundary after the first, not hidden."""
+    from dataclasses import replace as dreplace
+
+    s, ctl, env = _S, _CTL, _ENV
+    fc = forecasts(T0)
+    st_ = state(s)
+    plan = ctl.make_step(st_, fc)
+    fake = dreplace(plan, p_gtb_kw=plan.p_gtb_kw + 20.0)  # P = import + export − fixed load
+    b = env.bounds(prepare_inputs(s, ctl.grid, st_, fc), fake)
+    assert np.all(b.raw_upper_kwh[1:] < b.baseline_cum_kwh[1:])
+    assert b.clamped and list(b.clamped_upper) == list(range(1, len(b.baseline_cum_kwh)))
 
 
 def test_setpoints_carry_the_target_inside_a_window():
