@@ -1,7 +1,10 @@
-"""Full-cycle benchmark (issue 4): MPC + both energy-bound solves + the 15-min envelope, and the
-time from a valid DSO request to new setpoints (validation, re-verification solve, re-solve).
+"""Full-cycle benchmark (issues 4, 11): MPC + both energy-bound solves + the 15-min envelope, and
+the time from a valid DSO request to new setpoints (validation and the re-verification solve,
+whose plan is executed). ``before``: the same with the MPC re-solved after the acceptance (the
+behaviour before issue 11), measured in the same run for the ratio.
 
 Medians over several start times of the reference scenario after one warm-up, for 3 and 30 rooms.
+Goals (issue 11): request → setpoints ≤ 0.3 s / ≤ 0.5 s, full cycle ≤ 0.2 s / ≤ 0.5 s.
 Usage: python benchmarks/bench_cycle.py [--runs 5] [--json FILE]
 """
 
@@ -19,10 +22,10 @@ from prosumer_daemon.simulation.flex_experiment import FlexAgent, ScriptedReques
 from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
 
 
-def case(site, rooms: int, t0: datetime, runs: int) -> dict:
+def case(site, rooms: int, t0: datetime, runs: int, resolve: bool = False) -> dict:
     s = scaled_site(site, rooms)
     ctl = MpcController(s, warm_start=False)
-    agent = FlexAgent(s, ctl, [])  # built once, like the daemon's
+    agent = FlexAgent(s, ctl, [], resolve_after_accept=resolve)  # built once, like the daemon's
     cycle, mpc_s, env_s, req_s, decisions = [], [], [], [], []
     for i in range(runs + 1):
         t = t0 + timedelta(hours=5 * i)
@@ -68,14 +71,19 @@ def main() -> None:
     t0 = datetime(2021, 11, 15, 0, tzinfo=UTC)
     out = []
     for rooms in (3, 30):
-        c = case(site, rooms, t0, args.runs)
-        out.append(c)
-        req = c["request_to_setpoints_median_s"]
-        print(f"{rooms:>2} rooms: full cycle median {c['cycle_median_s']:.3f} s (max "
-              f"{c['cycle_max_s']:.3f}; MPC {c['mpc_median_s']:.3f}, bounds+envelope "
-              f"{c['bounds_and_envelope_median_s']:.3f}); request -> setpoints median "
-              f"{'n/a' if req is None else f'{req:.3f}'} s (max "
-              f"{c['request_to_setpoints_max_s']}); decisions {c['decisions']}")
+        for label, resolve in (("before", True), ("after", False)):
+            c = case(site, rooms, t0, args.runs, resolve)
+            c["variant"] = label
+            out.append(c)
+            req = c["request_to_setpoints_median_s"]
+            print(f"{rooms:>2} rooms, {label:<6}: full cycle median {c['cycle_median_s']:.3f} s "
+                  f"(max {c['cycle_max_s']:.3f}; MPC {c['mpc_median_s']:.3f}, bounds+envelope "
+                  f"{c['bounds_and_envelope_median_s']:.3f}); request -> setpoints median "
+                  f"{'n/a' if req is None else f'{req:.3f}'} s (max "
+                  f"{c['request_to_setpoints_max_s']:.3f}); decisions {c['decisions']}")
+        b, a = out[-2]["request_to_setpoints_median_s"], out[-1]["request_to_setpoints_median_s"]
+        if a and b:
+            print(f"{rooms:>2} rooms: request -> setpoints after/before = {a / b:.2f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

@@ -182,3 +182,7 @@ flex:                          # flexibility envelope and DSO requests (optional
   grid_target_mode: true       # the battery inverter holds an accepted window's power locally
                                # (needs p_flex_target_kw + flex_target_enable in its point map);
                                # false: 15-min setpoints only (see README)
+  power_margin_kw: 0.5         # the envelope keeps this back from the power limits …
+  energy_margin_kwh: 0.5       # … and from the energy bounds (headroom for what the models
+  energy_margin_rel: 0.1       # and forecasts do not see), plus this share of the energy
+                               # room at first; raised from measured delivery shortfalls

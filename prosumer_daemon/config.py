@@ -320,6 +320,10 @@ class FlexConfig(_Strict):
                                  ] = 3.0
     envelope_validity_min: AtLeastOne = 30
     grid_target_mode: bool = True
+    power_margin_kw: Annotated[Num, require(lambda v: 0 <= v <= 5, "must be in [0, 5] kW")] = 0.5
+    energy_margin_kwh: Annotated[Num, require(lambda v: 0 <= v <= 20,
+                                              "must be in [0, 20] kWh")] = 0.5
+    energy_margin_rel: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.1
 
 
 class SiteConfig(_Strict):
@@ -513,7 +517,10 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         tolerance_kw=cfg.flex.tolerance_kw,
                         rebound_horizon_h=cfg.flex.rebound_horizon_h,
                         envelope_validity_min=int(cfg.flex.envelope_validity_min),
-                        grid_target_mode=cfg.flex.grid_target_mode),
+                        grid_target_mode=cfg.flex.grid_target_mode,
+                        power_margin_kw=cfg.flex.power_margin_kw,
+                        energy_margin_kwh=cfg.flex.energy_margin_kwh,
+                        energy_margin_rel=cfg.flex.energy_margin_rel),
     )
 
 

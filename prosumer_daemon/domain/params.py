@@ -177,7 +177,12 @@ class FlexParams:
     lifetime after its cycle; ``grid_target_mode``: during an accepted window the battery
     inverter holds the flexible sum at the requested power itself (its grid-setpoint mode; the
     inverter's point map must have ``p_flex_target_kw`` and ``flex_target_enable``); off: the
-    15-min setpoints are followed open loop.
+    15-min setpoints are followed open loop. ``power_margin_kw`` / ``energy_margin_kwh``: what the
+    published envelope keeps back from the computed limits and energy bounds (never past the
+    baseline), so a request at the edge leaves the plant headroom for what the models and
+    forecasts do not see (heat-pump switching, battery taper, forecast errors);
+    ``energy_margin_rel``: the share of the energy room (bound − baseline) kept back at first —
+    the FlexService raises it, from the measured delivery shortfalls, as requests settle.
     """
 
     rho_h: float = 6.0
@@ -187,6 +192,9 @@ class FlexParams:
     rebound_horizon_h: float = 3.0
     envelope_validity_min: int = 30
     grid_target_mode: bool = True
+    power_margin_kw: float = 0.5
+    energy_margin_kwh: float = 0.5
+    energy_margin_rel: float = 0.1
 
 
 @dataclass(frozen=True)

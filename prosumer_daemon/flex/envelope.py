@@ -74,8 +74,11 @@ def quarter_hour_limits(site: SiteParams, fc: Forecasts, n: int) -> tuple[np.nda
 
 def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBounds,
                    fc: Forecasts, sequence: int, *, accepted: tuple[uuid.UUID, ...] = (),
-                   now_utc: datetime | None = None) -> Envelope:
-    """The envelope of this cycle (``bounds`` computed around ``plan``, on the plan's grid)."""
+                   now_utc: datetime | None = None,
+                   energy_margin_rel: float | None = None) -> Envelope:
+    """The envelope of this cycle (``bounds`` computed around ``plan``, on the plan's grid).
+    ``energy_margin_rel``: the share of the energy room kept back (default: the site's; the
+    FlexService passes the one it learned from delivery shortfalls)."""
     t0 = plan.t0_utc
     n = int(round(float(np.sum(plan.dt_h)) / 0.25))
     fine_h = np.arange(n + 1) * 0.25
@@ -86,6 +89,14 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBou
     dt = np.full(n, 0.25)
     baseline = np.diff(base_cum) / dt
     p_min, p_max = quarter_hour_limits(site, fc, n)
+    # the safety margins (FlexParams): keep back headroom, never past the baseline
+    m_p, m_e = site.flex.power_margin_kw, site.flex.energy_margin_kwh
+    r = site.flex.energy_margin_rel if energy_margin_rel is None else energy_margin_rel
+    p_min, p_max = p_min + m_p, p_max - m_p
+    upper = base_cum + (upper - base_cum) * (1.0 - r)
+    lower = base_cum - (base_cum - lower) * (1.0 - r)
+    upper[1:], lower[1:] = upper[1:] - m_e, lower[1:] + m_e
+    upper, lower = np.maximum(upper, base_cum), np.minimum(lower, base_cum)
     # the baseline itself is feasible: widen a limit that a rounding error puts past it
     p_min, p_max = np.minimum(p_min, baseline), np.maximum(p_max, baseline)
     bands = compute_bands(upper, lower, base_cum, p_min, p_max, dt)

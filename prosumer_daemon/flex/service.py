@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import uuid
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -49,6 +50,8 @@ from prosumer_daemon.flex.messages import (
 )
 
 TOL_KW = 1e-6  # slack on band edges for powers rounded in JSON
+MARGIN_MEMORY = 20  # settled requests the learned energy margin looks back on
+MARGIN_MAX = 0.6
 SNAPSHOT_VERSION = 1
 FINISHED = ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED", "REVOKED")
 
@@ -98,6 +101,10 @@ class FlexService:
         self.commitments: dict[uuid.UUID, Commitment] = {}
         self.outbox: list = []
         self._sequence_floor = 0  # highest envelope sequence published or restored
+        # the share of the envelope's energy room kept back: the site's prior, raised by the
+        # measured shortfalls of settled requests (see ``learn_margin``)
+        self.energy_margin_rel = flex.energy_margin_rel
+        self.shortfalls: deque[float] = deque(maxlen=MARGIN_MEMORY)
 
     # --- envelopes -----------------------------------------------------------------------------
     def publish(self, env: Envelope) -> None:
@@ -310,8 +317,23 @@ class FlexService:
             end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
             if (not c.reported and c.state in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")
                     and now >= end):
-                self.outbox.append(self.delivery_report(c, now))
+                report = self.delivery_report(c, now)
+                self.outbox.append(report)
                 c.reported = True
+                self.learn_margin(report)
+
+    def learn_margin(self, report: FlexDeliveryReport) -> None:
+        """Raise the energy margin from a settled request: the energy it fell short (beyond the
+        tolerance) as a share of the flexible energy it asked for. The margin is the largest
+        share of the last ``MARGIN_MEMORY`` requests plus 5 points, never below the site's prior
+        and at most ``MARGIN_MAX``; a building that delivers keeps its prior."""
+        asked = abs(report.summary.requested_kwh)
+        if asked < 1e-6:
+            return
+        self.shortfalls.append(report.summary.deficiency_kwh / asked)
+        worst = max(self.shortfalls)
+        learned = worst + 0.05 if worst > 0 else 0.0
+        self.energy_margin_rel = min(MARGIN_MAX, max(self.flex.energy_margin_rel, learned))
 
     def delivery_report(self, c: Commitment, now: datetime) -> FlexDeliveryReport:
         p, tol = c.request.power_kw, c.tolerance_kw

@@ -288,9 +288,11 @@ class MpcController:
         """The accepted DSO windows to track from the next step on (empty: none)."""
         self.windows = tuple(windows)
 
-    def _structure_for(self, t0: datetime) -> np.ndarray | None:
+    def _structure_for(self, t0: datetime, hard: bool = True) -> np.ndarray | None:
         """Refine the grid and the tracking steps for the windows in the horizon; rebuild the
-        problem only when that structure changed. Returns the requested power per window step."""
+        problem only when that structure changed. Returns the requested power per window step.
+        ``hard``: the accepted windows are held within the site's tolerance as a constraint
+        (as they were verified), not only by the tracking penalty."""
         end = t0 + timedelta(hours=self.base_grid.horizon_h)
         active = [w for w in self.windows if w.end_utc > t0 and w.start_utc < end]
         if not active:
@@ -298,13 +300,26 @@ class MpcController:
         else:
             grid = refine_grid(self.base_grid, t0, active)
             steps, power = tracking_steps(grid, t0, active)
-            spec = TrackingSpec(steps) if steps else None
+            tol = self.site.flex.tolerance_kw if hard else None
+            spec = TrackingSpec(steps, tol) if steps else None
         if grid != self.grid or spec != self._tracking:
             self.grid, self._tracking, self._ocp = grid, spec, None
         return power if spec is not None else None
 
     def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan:
+        """One MPC step. Inside accepted DSO windows the commitment is held hard within the
+        tolerance while the building can; when it cannot (the plant left the verified path),
+        the step is solved again with the tracking penalty alone, so it still plans."""
         power = self._structure_for(forecasts.t0_utc)
+        try:
+            return self._solve_step(state, forecasts, power)
+        except SolverFailed:
+            if self._tracking is None or self._tracking.hard_tol_kw is None:
+                raise
+        power = self._structure_for(forecasts.t0_utc, hard=False)
+        return self._solve_step(state, forecasts, power)
+
+    def _solve_step(self, state: PlantState, forecasts: Forecasts, power) -> Plan:
         x = prepare_inputs(self.site, self.grid, state, forecasts)
         self.last_inputs = x
         ocp = self.ocp

@@ -103,6 +103,9 @@ class FlexAgent:
     logs: list[RequestLog] = field(default_factory=list)
     envelopes: int = 0
     check_rejections: bool = False  # re-check envelope rejections by a verification solve
+    # re-solve the MPC after an acceptance instead of executing the verification plan (the
+    # behaviour before issue 11; kept as the benchmark's baseline)
+    resolve_after_accept: bool = False
     envelope_s: deque[float] = field(
         default_factory=lambda: deque(maxlen=ENVELOPE_TIMES_KEEP))
 
@@ -129,7 +132,8 @@ class FlexAgent:
         bounds = self._bounds_problems().bounds(self.mpc.last_inputs, plan)
         accepted = tuple(uuid.UUID(w[3]) for w in self.service.windows())
         env = build_envelope(self.site, self.site_id, plan, bounds, fc,
-                             self.service.next_sequence(), accepted=accepted)
+                             self.service.next_sequence(), accepted=accepted,
+                             energy_margin_rel=self.service.energy_margin_rel)
         self.service.publish(env)
         self.envelopes += 1
         self.envelope_s.append(time.perf_counter() - t)
@@ -197,7 +201,8 @@ class FlexAgent:
             if resp.result == "ACCEPTED":
                 accepted = True
                 self.mpc.set_windows(self._windows())
-                plan = self.verified_plan  # holds every accepted request: no re-solve
+                plan = (self.mpc.make_step(state, fc) if self.resolve_after_accept
+                        else self.verified_plan)  # holds every accepted request: no re-solve
                 log.response_s = time.perf_counter() - t
             self.logs.append(log)
         if not accepted:

@@ -1,6 +1,7 @@
 """Requests are verified one at a time, in arrival order, against everything accepted so far —
-earlier requests of the same batch included. Two adjacent +14.6 kW requests that the building
-cannot both deliver: before, sent in one batch, both were ACCEPTED."""
+earlier requests of the same batch included. Two adjacent +14.1 kW requests that the building
+cannot both deliver (the issue had +14.6 kW, the band edge before the envelope
+kept a power margin back): before, sent in one batch, both were ACCEPTED."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from prosumer_daemon.ports import Incoming
 
 ROOT = Path(__file__).resolve().parents[2]
 T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
-P_KW = 14.6
+P_KW = 14.1  # the edge of the band (14.7 kW) less the power margin
 Q = timedelta(minutes=15)
 
 
@@ -58,7 +59,7 @@ def _stage(site, fc, state, channel=None):
 
 
 def _pair(env):
-    """Two adjacent windows, each as long as the envelope allows +14.6 kW from its start on its
+    """Two adjacent windows, each as long as the envelope allows P_KW from its start on its
     own: together they need more energy than the building can take."""
     i = 8
     f = duration_steps(env.bands, i, P_KW)
