@@ -211,3 +211,36 @@ def test_96_steps_are_fast():
         best = min(best, time.perf_counter() - t0)
     assert sum(len(r) for r in bands.bands) == n * (n + 1) // 2
     assert best < 0.05, f"bands + grid took {best * 1e3:.1f} ms"
+
+
+def test_envelope_keeps_the_margins_back_and_never_passes_the_baseline():
+    from dataclasses import replace as dreplace
+    from datetime import UTC, datetime
+
+    from prosumer_daemon.app import default_state, load_site, reference_forecasts
+    from prosumer_daemon.flex.envelope import build_envelope
+    from prosumer_daemon.optimization.envelope import EnvelopeProblems
+    from prosumer_daemon.optimization.mpc import MpcController
+
+    site = load_site("config/site.example.yaml")
+    t0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
+    fc = reference_forecasts(site, t0)
+    mpc = MpcController(site)
+    plan = mpc.make_step(default_state(site, fc), fc)
+    bounds = EnvelopeProblems(site, mpc.grid).bounds(mpc.last_inputs, plan)
+    none = dreplace(site, flex=dreplace(site.flex, power_margin_kw=0.0, energy_margin_kwh=0.0,
+                                        energy_margin_rel=0.0))
+    raw = build_envelope(none, "s", plan, bounds, fc, 1)
+    kept = build_envelope(site, "s", plan, bounds, fc, 1, energy_margin_rel=0.3)
+    base = raw.baseline_cum_kwh
+    room_up, room_lo = raw.upper_kwh - base, base - raw.lower_kwh
+    want_up = np.maximum(base + room_up * 0.7 - site.flex.energy_margin_kwh, base)
+    want_up[0] = 0.0
+    np.testing.assert_allclose(kept.upper_kwh, want_up, atol=1e-9)
+    want_lo = np.minimum(base - room_lo * 0.7 + site.flex.energy_margin_kwh, base)
+    want_lo[0] = 0.0
+    np.testing.assert_allclose(kept.lower_kwh, want_lo, atol=1e-9)
+    m = site.flex.power_margin_kw
+    assert np.all(kept.p_max_kw <= np.maximum(raw.p_max_kw - m, raw.baseline_kw) + 1e-9)
+    assert np.all(kept.p_min_kw >= np.minimum(raw.p_min_kw + m, raw.baseline_kw) - 1e-9)
+    assert np.all(kept.lower_kwh <= base + 1e-9) and np.all(base <= kept.upper_kwh + 1e-9)

@@ -177,3 +177,26 @@ def test_delivery_report_carries_the_emission_cost_of_the_delivery():
     meas = np.array([0.0] * 4 + [1.5] * (rows - 4))
     want = float(np.sum((meas - base) * 0.25 * ci[4:4 + rows]) / 1000.0)
     assert want != 0.0 and rep.summary.emission_delta_kg == pytest.approx(want)
+
+
+def test_a_shortfall_raises_the_energy_margin_and_a_clean_delivery_keeps_the_prior():
+    svc = make_service()
+    prior = svc.energy_margin_rel
+    assert prior == FlexParams().energy_margin_rel
+    svc.publish(make_envelope())
+    rid = uuid.uuid4()
+    svc.handle(req(start_h=1.0, hours=1.0, rid=rid, tolerance_kw=0.3), T0)
+    start = T0 + timedelta(hours=1)
+    base = svc.commitments[rid].baseline_kw
+    for k in range(len(base)):  # asked 0 kW (1 kW below the baseline); held 0.8 kW throughout
+        t = start + k * timedelta(minutes=15)
+        svc.record(t, 0.8 if k < 4 else float(base[k]), t + timedelta(minutes=15))
+    svc.tick(start + timedelta(hours=1 + FlexParams().rebound_horizon_h))
+    (rep,) = [m for m in svc.drain() if m.type == "FlexDeliveryReport"]
+    share = rep.summary.deficiency_kwh / abs(rep.summary.requested_kwh)
+    assert share == pytest.approx((0.8 - 0.3) / 1.0)  # 0.5 kW beyond the tolerance of 1 kW
+    assert svc.energy_margin_rel == pytest.approx(min(0.6, share + 0.05))
+    clean = make_service()
+    clean.learn_margin(rep.model_copy(update={"summary": rep.summary.model_copy(
+        update={"deficiency_kwh": 0.0})}))
+    assert clean.energy_margin_rel == prior
