@@ -18,9 +18,13 @@
 5. **envelope** — optional ``EnvelopeStage`` (flexibility envelope, DSO channel); it may return a
    re-solved plan (an accepted DSO request);
 6. **guard** — ``Guard.apply`` against the last values written (clamp, rate, heartbeat, lease);
-7. **write** — every ``DeviceRoute`` gets the points its map has (heartbeat and lease to every
-   device), per-point status and read-back verification; if a device cannot be reached the
-   ladder goes to ``release`` and nothing is written (the PLCs' watchdogs take over);
+7. **write** — every device must answer a probe first (a stale session gets one reconnect);
+   then every ``DeviceRoute`` gets its setpoints, each read back and verified, and only when
+   every setpoint of every device is accepted and verified are heartbeat and lease (and
+   ``supervisor_enable``) written in a separate, final write (DESIGN §6). A refused or
+   unverified point: no lease anywhere, ``supervisor_enable`` false, level ``release`` with the
+   per-point cause (``refused``); a device that cannot be reached: ``release``, nothing written
+   (the PLCs' watchdogs take over);
 8. **record** — one ``AuditRecord`` (inputs summary, plan summary, envelope reference, setpoints,
    written and read-back values, SolveReport, fallback level, timings), stored in a worker
    thread with a deadline; records the store refuses wait in an ordered backlog.
