@@ -7,6 +7,7 @@ APScheduler on 2-second slots (``period_s``)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import re
@@ -404,4 +405,51 @@ def test_run_serves_the_dso_http_api_next_to_the_cycle(tmp_path, monkeypatch):
     st = json.loads((tmp_path / "status.json").read_text())
     assert st["dso_http_port"] == svc.http_port
     with pytest.raises(httpx.ConnectError):  # stopped with the service
+        httpx.get(f"http://127.0.0.1:{svc.http_port}/v1/health", timeout=1.0)
+
+
+def test_sigterm_stops_run_and_its_http_api_gracefully(tmp_path, monkeypatch):
+    """``prosumer-daemon run`` as systemd starts it: READY, the DSO API listening; SIGTERM ends
+    it at once with exit 0, STOPPING=1 and the port closed (no traceback)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import httpx
+
+    svc = Service(tmp_path, monkeypatch, dso_http=True)
+
+    async def body(stack):
+        await svc.start(stack)
+        env = {**os.environ, "NOTIFY_SOCKET": str(svc.sock_path)}
+        proc = subprocess.Popen([sys.executable, "-m", "prosumer_daemon.cli", "run", "--config",
+                                 str(svc.config)], env=env, cwd=tmp_path,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            up = False
+            while time.monotonic() < deadline and not up:
+                await asyncio.sleep(0.2)
+                assert proc.poll() is None, proc.stderr.read()[-2000:]
+                with contextlib.suppress(httpx.HTTPError):  # not listening yet
+                    up = httpx.get(f"http://127.0.0.1:{svc.http_port}/v1/health",
+                                   timeout=0.5).status_code == 200
+            assert up, "the DSO API did not come up"
+            assert "READY=1" in svc.drain()
+            t = time.monotonic()
+            proc.send_signal(signal.SIGTERM)
+            while proc.poll() is None and time.monotonic() - t < 20:
+                await asyncio.sleep(0.1)
+            return proc.returncode, time.monotonic() - t, proc.stderr.read()
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+
+    rc, took_s, err = run(body)
+    assert rc == 0, err[-2000:]
+    assert took_s < 10 and "Traceback" not in err
+    assert "STOPPING=1" in svc.drain()
+    with pytest.raises(httpx.ConnectError):
         httpx.get(f"http://127.0.0.1:{svc.http_port}/v1/health", timeout=1.0)
