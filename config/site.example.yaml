@@ -186,3 +186,4 @@ flex:                          # flexibility envelope and DSO requests (optional
   energy_margin_kwh: 0.5       # … and from the energy bounds (headroom for what the models
   energy_margin_rel: 0.1       # and forecasts do not see), plus this share of the energy
                                # room at first; raised from measured delivery shortfalls
+  plan_tolerance_share: 0.5    # plans hold a window within this share of its tolerance

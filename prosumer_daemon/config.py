@@ -324,6 +324,8 @@ class FlexConfig(_Strict):
     energy_margin_kwh: Annotated[Num, require(lambda v: 0 <= v <= 20,
                                               "must be in [0, 20] kWh")] = 0.5
     energy_margin_rel: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.1
+    plan_tolerance_share: Annotated[Num, require(lambda v: 0 < v <= 1,
+                                                 "must be in (0, 1]")] = 0.5
 
 
 class SiteConfig(_Strict):
@@ -520,7 +522,8 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         grid_target_mode=cfg.flex.grid_target_mode,
                         power_margin_kw=cfg.flex.power_margin_kw,
                         energy_margin_kwh=cfg.flex.energy_margin_kwh,
-                        energy_margin_rel=cfg.flex.energy_margin_rel),
+                        energy_margin_rel=cfg.flex.energy_margin_rel,
+                        plan_tolerance_share=cfg.flex.plan_tolerance_share),
     )
 
 

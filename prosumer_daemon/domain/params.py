@@ -182,7 +182,10 @@ class FlexParams:
     baseline), so a request at the edge leaves the plant headroom for what the models and
     forecasts do not see (heat-pump switching, battery taper, forecast errors);
     ``energy_margin_rel``: the share of the energy room (bound − baseline) kept back at first —
-    the FlexService raises it, from the measured delivery shortfalls, as requests settle.
+    the FlexService raises it, from the measured delivery shortfalls, as requests settle;
+    ``plan_tolerance_share``: the verification and the MPC hold an accepted window within this
+    share of the request's tolerance, so what the plan does not foresee (heat-pump switching, a
+    battery tapering near full) has the rest of the tolerance to land in.
     """
 
     rho_h: float = 6.0
@@ -195,6 +198,7 @@ class FlexParams:
     power_margin_kw: float = 0.5
     energy_margin_kwh: float = 0.5
     energy_margin_rel: float = 0.1
+    plan_tolerance_share: float = 0.5
 
 
 @dataclass(frozen=True)

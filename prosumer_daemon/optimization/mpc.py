@@ -300,7 +300,8 @@ class MpcController:
         else:
             grid = refine_grid(self.base_grid, t0, active)
             steps, power = tracking_steps(grid, t0, active)
-            tol = self.site.flex.tolerance_kw if hard else None
+            f = self.site.flex
+            tol = f.tolerance_kw * f.plan_tolerance_share if hard else None
             spec = TrackingSpec(steps, tol) if steps else None
         if grid != self.grid or spec != self._tracking:
             self.grid, self._tracking, self._ocp = grid, spec, None

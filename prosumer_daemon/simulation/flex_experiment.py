@@ -163,7 +163,8 @@ class FlexAgent:
         comfort the plan without it would not lose. An accepted request's verification plan
         becomes the plan the next request is compared with, and the cycle's plan
         (``verified_plan``): no second solve."""
-        problem, plan = self._verification(start, end, p, tol)
+        problem, plan = self._verification(start, end, p,
+                                           tol * self.site.flex.plan_tolerance_share)
         if problem is None:
             self._plan = self.verified_plan = plan
         return problem
