@@ -35,7 +35,7 @@ def table(rows: list[dict]) -> str:
     def pct(v):
         return "n/a" if v is None else f"{100 * v:.1f} %"
     out = ["| probe | inverter | seed | requests | accepted | finished | delivered ok | "
-           "over-promise | under-delivered | comfort cost | under-promise | comfort cost "
+           "over-promise | under-delivered | at a comfort cost | under-promise | comfort cost "
            "[K·h] | emission cost [kg] |",
            "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
