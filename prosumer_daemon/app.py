@@ -858,10 +858,8 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     from adapters.dso.files import FileChannel
     from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
     from adapters.journal import FileWriteJournal
-    from adapters.modbus.device import ModbusDevice
-    from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
-    from prosumer_daemon.preflight import read_forecast_table
+    from prosumer_daemon.preflight import device_for, read_forecast_table
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts, table_scenario
@@ -885,8 +883,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     scn = table_scenario(site.timezone)
     builder = ForecastBuilder(site, scn, table, [], None, perfect=False)
     maps = [load_point_map(p) for p in cfg.points]
-    devices = [(OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm), pm)
-               for pm in maps]
+    devices = [(device_for(pm), pm) for pm in maps]
     mpc = MpcController(site)
     channels, http = [], None
     if cfg.dso_folder is not None:

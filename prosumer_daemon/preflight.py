@@ -73,15 +73,20 @@ def check_forecast_table(path: Path, now_utc: datetime) -> PointCheck:
     return _file_row("forecast_table", path, "ok", span)
 
 
-async def check_devices(maps: Iterable[PointMap]) -> list[PointCheck]:
-    """Connect read-only to each device and verify its points (one row per point; a device that
-    cannot be reached is one row)."""
+def device_for(pm: PointMap):
+    """The field-device adapter of a point map (OPC UA or Modbus)."""
     from adapters.modbus.device import ModbusDevice
     from adapters.opcua.device import OpcUaDevice
 
+    return OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm)
+
+
+async def check_devices(maps: Iterable[PointMap]) -> list[PointCheck]:
+    """Connect read-only to each device and verify its points (one row per point; a device that
+    cannot be reached is one row)."""
     rows: list[PointCheck] = []
     for pm in maps:
-        dev = OpcUaDevice(pm) if pm.device.protocol == "opcua" else ModbusDevice(pm)
+        dev = device_for(pm)
         where = pm.device.endpoint or f"{pm.device.host}:{pm.device.port} unit {pm.device.unit_id}"
         try:
             rows += await dev.inspect()
@@ -114,8 +119,9 @@ def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
             and not Path(url.database).exists():
         return [PointCheck("historian", "(connection)", url.render_as_string(True), "", None, "",
                            f"database file {url.database} does not exist")]
-    signals = ([f"t_room_c.{r}" for r in site.room_names]
-               + ["t_dhw_c", "soc_bat_pct", "soc_ev_pct", "ev_connected"])
+    from prosumer_daemon.runtime.cycle import state_signals
+
+    signals = state_signals(site)
     hist = SqlHistorian(engine, mapping)
     try:
         samples = hist.latest(signals, now_utc)

@@ -38,6 +38,16 @@ class _SimBase:
         self.proxy: FaultProxy | None = None
         self.backend_port = 0
         self.running = False
+        self.refusals: dict[str, object] = {}  # point → how the device refuses writes to it
+        self.write_counts: dict[str, int] = {}  # accepted writes per point
+        self.refused_writes = 0  # writes (nodes; Modbus: requests) answered with an error
+
+    def accept(self, name: str | None = None) -> None:
+        """Stop refusing writes to ``name`` (to every point when None); see ``refuse``."""
+        if name is None:
+            self.refusals.clear()
+        else:
+            self.refusals.pop(name, None)
 
     @property
     def port(self) -> int:
@@ -132,9 +142,6 @@ class SimModbusServer(_SimBase):
         self.fc16: list[tuple[int, int]] = []  # (address, count) of every FC16 received
         self.gateway = gateway
         self.missing = frozenset(missing)
-        self.refusals: dict[str, int] = {}  # point → Modbus exception code for writes
-        self.write_counts: dict[str, int] = {}  # accepted writes per point
-        self.refused_writes = 0  # writes (nodes; Modbus: requests) answered with an error
         self._read_only = {a for p in point_map.points.values() if not p.writable
                            for a in range(p.address, p.address + p.n_registers)}
         self._server = None
@@ -142,12 +149,6 @@ class SimModbusServer(_SimBase):
     def refuse(self, name: str, code: int = 0x03) -> None:
         """Writes touching ``name`` answer exception ``code`` until ``accept(name)``."""
         self.refusals[name] = code
-
-    def accept(self, name: str | None = None) -> None:
-        if name is None:
-            self.refusals.clear()
-        else:
-            self.refusals.pop(name, None)
 
     def _touches(self, name: str, address: int, count: int) -> bool:
         p = self.map.points[name]
@@ -294,9 +295,6 @@ class SimOpcUaServer(_SimBase):
         self.missing = frozenset(missing)
         self.read_only = frozenset(read_only)
         self.plc_limits = dict(plc_limits or {})
-        self.refusals: dict[str, str] = {}  # node name → StatusCode name answered to writes
-        self.write_counts: dict[str, int] = {}  # accepted writes per point
-        self.refused_writes = 0  # writes (nodes; Modbus: requests) answered with an error
         self.other_namespaces = other_namespaces
         self.secure = secure
         self.pki = pki
@@ -338,13 +336,6 @@ class SimOpcUaServer(_SimBase):
     def refuse(self, name: str, status: str = "BadOutOfRange") -> None:
         """The PLC refuses every write to ``name`` with ``status`` until ``accept(name)``."""
         self.refusals[name] = status
-
-    def accept(self, name: str | None = None) -> None:
-        """Stop refusing ``name`` (every node when None)."""
-        if name is None:
-            self.refusals.clear()
-        else:
-            self.refusals.pop(name, None)
 
     def _strict_write(self, server, write):
         """Wrap the AttributeService's Write: per node, the checks a real PLC makes first."""

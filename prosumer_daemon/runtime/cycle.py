@@ -212,6 +212,12 @@ def _iso(t: datetime) -> str:
     return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
+def state_signals(site: SiteParams) -> list[str]:
+    """The historian signals the read phase takes (the controller's plant state)."""
+    return ([f"t_room_c.{r}" for r in site.room_names]
+            + ["t_dhw_c", "soc_bat_pct", "soc_ev_pct", "ev_connected"])
+
+
 def cycle_id_for(t0_utc: datetime, site_id: str = "site", suffix: str = "") -> str:
     return f"{site_id}-{t0_utc.astimezone(UTC):%Y%m%dT%H%MZ}{suffix}"
 
@@ -294,8 +300,7 @@ class Cycle:
 
     @property
     def signals(self) -> list[str]:
-        return ([f"t_room_c.{r}" for r in self.site.room_names]
-                + ["t_dhw_c", "soc_bat_pct", "soc_ev_pct", "ev_connected"])
+        return state_signals(self.site)
 
     # --- phases ---------------------------------------------------------------------------
 
