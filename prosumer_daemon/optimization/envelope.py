@@ -91,8 +91,8 @@ class _Bound:
 
 class EnvelopeProblems:
     """The two bound problems for one site and grid (relaxed, Clarabel), each on its own OCP so
-    both are solved at once in two threads (Clarabel releases the GIL: 0.45 → 0.23 s for 30
-    rooms on 2 cores)."""
+    both are solved at once in two threads (Clarabel releases the GIL; `benchmarks/bench_cycle.py`,
+    30 rooms: bounds + envelope 0.44 → 0.28 s on 2 cores)."""
 
     def __init__(self, site: SiteParams, grid: TimeGrid):
         s = replace(site, pv=replace(site.pv, curtailment=True))
