@@ -110,6 +110,7 @@ battery:                       # stationary Li-ion battery (paper: 17.5 kWh, ±5
   eta_ds: 0.95
   self_loss_pct_per_h: 0.004   # relative loss of stored energy [% per hour] (≈ 3 %/month)
   soc_min_pct: 10.0            # soft lower SOC bound [%]
+  taper_band_pct: 5.0          # BMS derating (CC-CV) within 5 % of full / empty: datasheet
 
 ev:                            # bidirectional EV (paper: 50 kWh, ±7 kW, simulated)
   capacity_kwh: 50.0
@@ -119,6 +120,7 @@ ev:                            # bidirectional EV (paper: 50 kWh, ±7 kW, simula
   eta_ds: 0.92
   self_loss_pct_per_h: 0.0
   soc_min_pct: 20.0
+  taper_band_pct: 8.0          # the car's charge derating near full (onboard charger / BMS)
   departure_soc_pct: 80.0      # target at each departure (soft); must exceed soc_min_pct
   departure_margin_pct: 2.0    # the MPC aims 2 % above the target (charger and model mismatch)
 
@@ -187,3 +189,4 @@ flex:                          # flexibility envelope and DSO requests (optional
   energy_margin_rel: 0.1       # and forecasts do not see), plus this share of the energy
                                # room at first; raised from measured delivery shortfalls
   plan_tolerance_share: 0.5    # plans hold a window within this share of its tolerance
+  battery_reserve_kw: 1.5      # grid-target mode: battery power kept free both ways in windows

@@ -228,6 +228,7 @@ class BatteryConfig(_Strict):
         Num, require(lambda v: 0 <= v < 100, "must be in [0, 100) % per hour")
     ] = 0.0
     soc_min_pct: Percent
+    taper_band_pct: Annotated[Num, require(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
 
 
 class EvConfig(BatteryConfig):
@@ -326,6 +327,8 @@ class FlexConfig(_Strict):
     energy_margin_rel: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.1
     plan_tolerance_share: Annotated[Num, require(lambda v: 0 < v <= 1,
                                                  "must be in (0, 1]")] = 0.5
+    battery_reserve_kw: Annotated[Num, require(lambda v: 0 <= v <= 10,
+                                               "must be in [0, 10] kW")] = 1.5
 
 
 class SiteConfig(_Strict):
@@ -474,6 +477,7 @@ def _storage(cfg: BatteryConfig) -> BatteryParams:
         soc_min_pct=cfg.soc_min_pct,
         departure_soc_pct=getattr(cfg, "departure_soc_pct", None),
         departure_margin_pct=getattr(cfg, "departure_margin_pct", 0.0),
+        taper_band_pct=cfg.taper_band_pct,
     )
 
 
@@ -523,7 +527,8 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         power_margin_kw=cfg.flex.power_margin_kw,
                         energy_margin_kwh=cfg.flex.energy_margin_kwh,
                         energy_margin_rel=cfg.flex.energy_margin_rel,
-                        plan_tolerance_share=cfg.flex.plan_tolerance_share),
+                        plan_tolerance_share=cfg.flex.plan_tolerance_share,
+                        battery_reserve_kw=cfg.flex.battery_reserve_kw),
     )
 
 

@@ -99,6 +99,8 @@ class BatteryParams:
 
     ``self_loss_pct_per_h``: relative loss of stored energy per hour.
     ``departure_soc_pct``: EV only, the target at each departure (soft, DESIGN §4).
+    ``taper_band_pct``: within this band of full (empty) the BMS derates the charge (discharge)
+    limit linearly to zero (CC-CV); every plan and bound keeps to it (0: no derating).
     """
 
     capacity_kwh: float
@@ -110,6 +112,7 @@ class BatteryParams:
     soc_min_pct: float
     departure_soc_pct: float | None = None
     departure_margin_pct: float = 0.0  # EV: the MPC plans for the target + this margin
+    taper_band_pct: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -186,6 +189,9 @@ class FlexParams:
     ``plan_tolerance_share``: the verification and the MPC hold an accepted window within this
     share of the request's tolerance, so what the plan does not foresee (heat-pump switching, a
     battery tapering near full) has the rest of the tolerance to land in.
+    ``battery_reserve_kw``: with ``grid_target_mode``, the battery power a plan keeps free in each
+    direction on window steps (and the energy bounds on every step), so the inverter's loop can
+    absorb what the other assets do differently from the plan within a quarter hour.
     """
 
     rho_h: float = 6.0
@@ -199,6 +205,7 @@ class FlexParams:
     energy_margin_kwh: float = 0.5
     energy_margin_rel: float = 0.1
     plan_tolerance_share: float = 0.5
+    battery_reserve_kw: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -230,3 +237,12 @@ class SiteParams:
     @property
     def room_names(self) -> tuple[str, ...]:
         return tuple(r.name for r in self.rooms)
+
+    @property
+    def battery_reserve_kw(self) -> float:
+        """The battery power kept free in each direction during windows (0 without the
+        grid-target mode; at most 40 % of the smaller power limit, so a band remains)."""
+        f, b = self.flex, self.battery
+        if not f.grid_target_mode:
+            return 0.0
+        return min(f.battery_reserve_kw, 0.4 * min(b.p_ch_max_kw, b.p_ds_max_kw))

@@ -63,12 +63,13 @@ class Envelope:
 
 def quarter_hour_limits(site: SiteParams, fc: Forecasts, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Per-quarter-hour aggregate power limits [kW]: every flexible load at its maximum with PV
-    curtailed to 0, and every store discharging at its maximum with PV producing."""
+    curtailed to 0, and every store discharging at its maximum with PV producing; the battery
+    less the reserve its grid-target loop keeps free (``SiteParams.battery_reserve_kw``)."""
     conn = np.clip(np.asarray(fc.ev_connected[:n], float), 0.0, 1.0)
-    ev, bat = site.ev, site.battery
-    p_max = (site.space_heating.p_max_kw + site.dhw.p_max_kw + bat.p_ch_max_kw
+    ev, bat, r = site.ev, site.battery, site.battery_reserve_kw
+    p_max = (site.space_heating.p_max_kw + site.dhw.p_max_kw + bat.p_ch_max_kw - r
              + ev.p_ch_max_kw * conn)
-    p_min = -bat.p_ds_max_kw - ev.p_ds_max_kw * conn + np.minimum(fc.p_pv_kw[:n], 0.0)
+    p_min = -bat.p_ds_max_kw + r - ev.p_ds_max_kw * conn + np.minimum(fc.p_pv_kw[:n], 0.0)
     return p_min, p_max
 
 

@@ -63,7 +63,7 @@ class _Bound:
 
     def __init__(self, site: SiteParams, grid: TimeGrid, name: str, sign: float):
         self.name = name
-        self.ocp = ocp = OcpProblem(site, grid, "relaxed")
+        self.ocp = ocp = OcpProblem(site, grid, "relaxed", reserve_all=True)
         self.u = (ocp.rooms.p_sh + ocp.dhw.p + ocp.bat.p_ch + ocp.bat.p_ds + ocp.ev.p_ch
                   + ocp.ev.p_ds)
         t_h = grid.boundary_h[:-1]

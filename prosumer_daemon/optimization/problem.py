@@ -159,6 +159,11 @@ class StorageBlock:
             self.soc[1:] >= 0.0,
             self.soc[1:] >= p.soc_min_pct - self.pen.slack,  # SOC_min: soft
         ]
+        if p.taper_band_pct > 0:  # CC-CV derating near full / empty, at the step's end SOC
+            self.constraints += [
+                self.p_ch <= p.p_ch_max_kw / p.taper_band_pct * (100.0 - self.soc[1:]),
+                self.p_ds >= -p.p_ds_max_kw / p.taper_band_pct * self.soc[1:],
+            ]
         if self.n_bin:
             z = cp.Variable(self.n_bin, boolean=True, name=f"z_{name}")
             self.constraints += [
@@ -182,6 +187,24 @@ class StorageBlock:
                 self.unserved <= self.drive,
             ]
         self.constraints.append(self.soc[1:] == dyn)
+        self.params = p
+
+    def reserve(self, site: SiteParams, idx: np.ndarray, with_taper: bool) -> list:
+        """Keep ``FlexParams.battery_reserve_kw`` of power free in both directions on steps
+        ``idx`` (grid-target mode only: the inverter's loop needs it to absorb what the other
+        assets do off-plan). ``with_taper``: the free power is counted against the derated limit
+        near full / empty too (window steps; the bounds keep the plain limits so they stay
+        feasible from any SOC)."""
+        p, r = self.params, site.battery_reserve_kw
+        if r <= 0 or len(idx) == 0:
+            return []
+        net = (self.p_ch + self.p_ds)[idx]
+        cons = [net <= p.p_ch_max_kw - r, net >= -p.p_ds_max_kw + r]
+        if with_taper and p.taper_band_pct > 0:
+            soc = self.soc[1:][idx]
+            cons += [net <= p.p_ch_max_kw / p.taper_band_pct * (100.0 - soc) - r,
+                     net >= -p.p_ds_max_kw / p.taper_band_pct * soc + r]
+        return cons
 
 
 @dataclass(frozen=True)
@@ -204,7 +227,7 @@ class OcpProblem:
     """
 
     def __init__(self, site: SiteParams, grid: TimeGrid, mode: str = "milp",
-                 tracking: TrackingSpec | None = None):
+                 tracking: TrackingSpec | None = None, reserve_all: bool = False):
         if mode not in ("milp", "relaxed"):
             raise ValueError(f"unknown OCP mode {mode!r}")
         self.site, self.grid, self.mode = site, grid, mode
@@ -257,6 +280,9 @@ class OcpProblem:
             cons.append(dev == penalties["track_pos"].slack - penalties["track_neg"].slack)
             if tracking.hard_tol_kw is not None:
                 cons += [dev <= tracking.hard_tol_kw, dev >= -tracking.hard_tol_kw]
+                cons += self.bat.reserve(site, idx, with_taper=True)
+        if reserve_all:
+            cons += self.bat.reserve(site, np.arange(n), with_taper=False)
         self.costs = Costs(
             emissions_g=self.ci_dt @ self.p_gtb,
             penalties=penalties,

@@ -1,12 +1,13 @@
 """Requests are verified one at a time, in arrival order, against everything accepted so far —
-earlier requests of the same batch included. Two adjacent +14.1 kW requests that the building
-cannot both deliver (the issue had +14.6 kW, the band edge before the envelope
-kept a power margin back): before, sent in one batch, both were ACCEPTED."""
+earlier requests of the same batch included. Two adjacent requests near the top of the band
+that the building cannot both deliver (the issue had +14.6 kW, the band edge before the envelope
+kept power margins back): before, sent in one batch, both were ACCEPTED."""
 
 from __future__ import annotations
 
 import json
 import uuid
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from prosumer_daemon.ports import Incoming
 
 ROOT = Path(__file__).resolve().parents[2]
 T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
-P_KW = 14.1  # the edge of the band (14.7 kW) less the power margin
+I_START = 8  # the first window starts two hours after T0
 Q = timedelta(minutes=15)
 
 
@@ -46,6 +47,8 @@ class Channel:
 @pytest.fixture(scope="module")
 def setup():
     site = load_site(ROOT / "config/site.example.yaml")
+    # no battery reserve: the band's top is then the issue's 14.7 kW
+    site = replace(site, flex=replace(site.flex, battery_reserve_kw=0.0))
     fc = reference_forecasts(site, T0)
     state = default_state(site, fc)
     return site, fc, state
@@ -58,12 +61,17 @@ def _stage(site, fc, state, channel=None):
     return stage, plan
 
 
+def _power(env) -> float:
+    """0.1 kW below the band's top at the first window's start."""
+    return round(float(env.p_max_kw[I_START]) - 0.1, 3)
+
+
 def _pair(env):
-    """Two adjacent windows, each as long as the envelope allows P_KW from its start on its
-    own: together they need more energy than the building can take."""
-    i = 8
-    f = duration_steps(env.bands, i, P_KW)
-    g = duration_steps(env.bands, i + f, P_KW)
+    """Two adjacent windows, each as long as the envelope allows ``_power`` from its start on
+    its own: together they need more energy than the building can take."""
+    i, p = I_START, _power(env)
+    f = duration_steps(env.bands, i, p)
+    g = duration_steps(env.bands, i + f, p)
     assert f >= 4 and g >= 2, (f, g)
     s1 = env.t0_utc + i * Q
     return (s1, s1 + f * Q), (s1 + f * Q, s1 + (f + g) * Q)
@@ -73,7 +81,7 @@ def _msg(env, window) -> dict:
     return {"type": "FlexRequest", "schema_version": "1.0", "sent_at": T0.isoformat(),
             "site_id": "s", "request_id": str(uuid.uuid4()), "revision": 1,
             "envelope_id": str(env.id), "window_start": window[0].isoformat(),
-            "window_end": window[1].isoformat(), "power_kw": P_KW}
+            "window_end": window[1].isoformat(), "power_kw": _power(env)}
 
 
 def test_same_batch_pair_accepts_at_most_one_and_the_plan_holds_it(setup):
@@ -95,7 +103,7 @@ def test_same_batch_pair_accepts_at_most_one_and_the_plan_holds_it(setup):
     starts = np.array(out.starts_utc)
     inside = (starts >= a[0]) & (starts < a[1])
     assert inside.any()
-    assert np.all(np.abs(out.p_flex_kw[inside] - P_KW) <= 0.5 + 1e-6)
+    assert np.all(np.abs(out.p_flex_kw[inside] - _power(env)) <= 0.5 + 1e-6)
 
 
 def test_one_after_the_other_gets_the_same_answers(setup):
