@@ -572,14 +572,13 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
     from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
+    from prosumer_daemon.forecasting.builder import ForecastBuilder, History
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions, cycle_id_for
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts
     from prosumer_daemon.runtime.scheduler import SimulatedTrigger
     from prosumer_daemon.simulation import plant_link
     from prosumer_daemon.simulation.experiment import (
         STEP,
-        ForecastBuilder,
-        History,
         _add_bands,
         _row,
         identify_site,
@@ -636,7 +635,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     historian = SqlHistorian(make_engine(f"sqlite:///{out / 'historian.sqlite'}"), mapping)
     audit = SqlAuditStore(make_engine(f"sqlite:///{out / 'audit.sqlite'}"),
                           retention_days=400)
-    builder = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=False)
+    builder = ForecastBuilder(site, scn.forecasts, scn.seed, inputs, sessions)
     forecasts = HistorianForecasts(builder, historian)
     mpc = MpcController(site)
     opc_map = _plain_opcua(load_point_map(_repo_file("config/points/plc-opcua.example.yaml")))
@@ -856,15 +855,16 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     forecast table + historian persistence as forecasts, the file channel if configured."""
     from adapters.dso.channels import Channels
     from adapters.dso.files import FileChannel
+    from adapters.ev_schedule import EvSchedule
     from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
     from adapters.journal import FileWriteJournal
     from adapters.points import load_point_map
+    from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
     from prosumer_daemon.preflight import device_for, read_forecast_table
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
-    from prosumer_daemon.runtime.forecast_source import HistorianForecasts, table_scenario
+    from prosumer_daemon.runtime.forecast_source import HistorianForecasts
     from prosumer_daemon.runtime.scheduler import WallClock
-    from prosumer_daemon.simulation.experiment import ForecastBuilder
 
     cfg = load_daemon_config(config)
     site = load_site(cfg.site)
@@ -880,8 +880,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                           retention_days=None if a is None else a.retention_days)
     historian = SqlHistorian(engine, mapping)
     table = read_forecast_table(cfg.forecast_table)
-    scn = table_scenario(site.timezone)
-    builder = ForecastBuilder(site, scn, table, [], None, perfect=False)
+    builder = ForecastBuilder(site, ForecastSettings().for_table(), 0, table, [])
     maps = [load_point_map(p) for p in cfg.points]
     devices = [(device_for(pm), pm) for pm in maps]
     mpc = MpcController(site)
@@ -894,8 +893,6 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     channel = None if not channels else channels[0] if len(channels) == 1 else Channels(channels)
     flex = FlexStage(site, mpc, channel, site_id=cfg.site_id, historian=historian,
                      state_path=cfg.flex_state)
-    from prosumer_daemon.runtime.forecast_source import EvSchedule
-
     ev = EvSchedule(cfg.ev_schedule) if cfg.ev_schedule is not None else None
     cycle = Cycle(site, historian=historian,
                   forecasts=HistorianForecasts(builder, historian, ev_schedule=ev),
@@ -999,12 +996,11 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
     import asyncio
     from datetime import timedelta
 
-    from prosumer_daemon.runtime.forecast_source import table_scenario
+    from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
     from prosumer_daemon.runtime.health import Notifier, write_status
     from prosumer_daemon.runtime.logging import configure
     from prosumer_daemon.runtime.reload import ConfigReloader
     from prosumer_daemon.runtime.scheduler import SLOT, CycleScheduler, current_slot
-    from prosumer_daemon.simulation.experiment import ForecastBuilder
 
     configure(json=True)
     cap_arenas()
@@ -1030,7 +1026,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
         cycle.guard = guard_for(site, [route.device.map for route in cycle.routes])
         fb = cycle.forecast_source.builder  # horizon length, PV and EV target come from the site
         cycle.forecast_source.builder = ForecastBuilder(
-            site, table_scenario(site.timezone), fb.inputs, fb.sessions, None, perfect=False)
+            site, ForecastSettings().for_table(), 0, fb.inputs, fb.sessions)
         if isinstance(cycle.envelope_stage, FlexStage):
             cycle.envelope_stage.agent.site = site
             cycle.envelope_stage.agent._problems = {}  # envelope bound problems of the old site

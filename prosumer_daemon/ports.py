@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Protocol, runtime_checkable
 
+from prosumer_daemon.domain.signals import EvSession
+
 
 class Clock(Protocol):
     """Time source; tests move it."""
@@ -125,6 +127,15 @@ class WriteJournal(Protocol):
     def end(self) -> None: ...
 
     def interrupted(self) -> dict | None: ...
+
+
+# --- driver input ---------------------------------------------------------------------------
+
+
+class EvSchedule(Protocol):
+    """The driver's EV plan: the connection windows it knows of (UTC, sorted)."""
+
+    def sessions(self) -> list[EvSession]: ...
 
 
 # --- DSO channel ------------------------------------------------------------------------------

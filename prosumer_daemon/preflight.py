@@ -141,9 +141,9 @@ def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
 def preflight(config: str | Path, now_utc: datetime | None = None) -> list[PointCheck]:
     """Every row of ``check`` (files, historian, devices); rows whose status does not start
     with "ok" are problems."""
+    from adapters.ev_schedule import EvSchedule
     from prosumer_daemon.app import load_site
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
-    from prosumer_daemon.runtime.forecast_source import EvSchedule
 
     now_utc = now_utc or datetime.now(UTC)
     try:

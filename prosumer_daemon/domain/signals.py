@@ -36,6 +36,17 @@ class EvWindow:
     trip_kwh: float = 0.0
 
 
+@dataclass(frozen=True)
+class EvSession:
+    """One EV connection window as it happened or as the driver plans it: plugged in from
+    ``arrival_utc`` to ``departure_utc``; ``trip_kwh`` was driven since the previous departure
+    (0: unknown)."""
+
+    arrival_utc: datetime
+    departure_utc: datetime
+    trip_kwh: float
+
+
 @dataclass(frozen=True, eq=False)
 class Forecasts:
     """Forecasts on the base grid (``n`` steps of ``dt_base_min`` from ``t0_utc``).

@@ -14,6 +14,9 @@ import numpy as np
 
 from prosumer_daemon.errors import ConfigError
 
+QUARTER_HOUR = timedelta(minutes=15)
+"""The base step of every 15-min series and the cycle period (DESIGN §1)."""
+
 DEFAULT_STEPS_MIN: tuple[int, ...] = (15,) * 4 + (30,) * 12 + (60,) * 17
 UNIFORM_STEPS_MIN: tuple[int, ...] = (15,) * 96
 

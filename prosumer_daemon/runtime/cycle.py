@@ -346,7 +346,7 @@ class Cycle:
             mpc_ok, detail = await timed("solve", self._solve, res, fc_problem)
         prev_sp = (None if mpc_ok or self.last_plan is None or t0 - self.last_plan.t0_utc
                    > timedelta(seconds=opt.previous_plan_max_age_s)
-                   else self._previous_step(self.last_plan, t0))
+                   else self.last_plan.step_at(t0))
         rules_plan = None
         if not mpc_ok and prev_sp is None and res.forecasts is not None and not blind:
             try:
@@ -498,10 +498,6 @@ class Cycle:
         self._sources.update("envelope", None, "source")
         res.plan, res.report, res.envelope = plan, plan.report, ref
 
-    def _previous_step(self, plan: Plan, t0: datetime) -> Setpoints | None:
-        from prosumer_daemon.simulation.experiment import setpoints_from_plan_step
-
-        return setpoints_from_plan_step(plan, t0)
 
     def _guard(self, res: CycleResult) -> None:
         out = self.guard.apply(res.setpoints, self.last_written)

@@ -30,20 +30,20 @@ from prosumer_daemon.control.baseline import RuleBasedController
 from prosumer_daemon.domain.bands import bands_at
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan, Setpoints
-from prosumer_daemon.domain.signals import EvWindow, Forecasts, PlantState, ev_series
+from prosumer_daemon.domain.signals import EvSession, Forecasts, PlantState
 from prosumer_daemon.errors import SolveError
-from prosumer_daemon.forecasting.carbon import CarbonForecaster
-from prosumer_daemon.forecasting.dhw import DhwForecaster
-from prosumer_daemon.forecasting.load import LoadForecaster
-from prosumer_daemon.forecasting.pv import PvForecaster
-from prosumer_daemon.forecasting.weather import WeatherForecaster
+from prosumer_daemon.forecasting.builder import (
+    ForecastBuilder,
+    ForecastSettings,
+    History,
+    forecasts_from,
+)
 from prosumer_daemon.identification.thermal import identify_room, identify_tank
 from prosumer_daemon.optimization.mpc import MpcController
 from prosumer_daemon.simulation.flex_experiment import FlexAgent, flex_kpis, flex_summary
 from prosumer_daemon.simulation.kpis import EvDeparture, kpis
 from prosumer_daemon.simulation.reference_data import (
     DATA_START_UTC,
-    EvSession,
     load_ev_sessions,
     load_inputs,
 )
@@ -70,90 +70,35 @@ class Identified:
     report: dict
 
 
-class History:
-    """The historian's view on the base grid: measured signals, filled cycle by cycle. Forecasters
-    get slices strictly before t0."""
+class PerfectForecasts:
+    """The true future of every input (the ``perfect`` controller): weather, load and draws
+    from the inputs table, PV from the twin, EV sessions with their real trips."""
 
-    COLUMNS = ("p_fix_kw", "dhw_draw_l", "p_pv_kw", "t_amb_c", "ghi_w_per_m2")
-
-    def __init__(self, index: pd.DatetimeIndex):
-        self.index = index
-        self.data = {c: np.full(len(index), np.nan) for c in self.COLUMNS}
-        self.pos = {t: i for i, t in enumerate(index)}
-
-    def put(self, t: datetime, **values: float) -> None:
-        i = self.pos[pd.Timestamp(t)]
-        for k, v in values.items():
-            self.data[k][i] = v
-
-    def before(self, t0: datetime, column: str) -> pd.Series:
-        i = self.pos[pd.Timestamp(t0)]
-        return pd.Series(self.data[column][:i], index=self.index[:i], name=column)
-
-    def frame_before(self, t0: datetime, columns) -> pd.DataFrame:
-        i = self.pos[pd.Timestamp(t0)]
-        return pd.DataFrame({c: self.data[c][:i] for c in columns}, index=self.index[:i])
-
-
-class ForecastBuilder:
-    """Builds the controller's ``Forecasts`` each cycle (realistic or perfect)."""
-
-    def __init__(self, site: SiteParams, scn: Scenario, inputs: pd.DataFrame,
-                 sessions: list[EvSession], twin: DigitalTwin, perfect: bool):
-        f = scn.forecasts
-        self.site, self.inputs, self.sessions, self.perfect = site, inputs, sessions, perfect
-        self.twin = twin
-        self.n = sum(site.horizon.step_minutes) // site.model_dt_min
-        self.weather = WeatherForecaster(scn.seed, issue_every_h=f.weather_issue_every_h,
-                                         sigma_t_c_per_sqrt_h=f.weather_sigma_t_c_per_sqrt_h,
-                                         sigma_ghi_rel_per_sqrt_h=f.weather_sigma_ghi_rel_per_sqrt_h)
-        self.carbon = CarbonForecaster(mode=f.carbon, seed=scn.seed,
-                                       sigma_rel_per_sqrt_h=f.carbon_sigma_rel_per_sqrt_h)
-        self.load = LoadForecaster(tau_h=f.load_tau_h)
-        self.dhw = DhwForecaster()
-        self.pv = PvForecaster(site.pv)
-        self.target = site.ev.departure_soc_pct if site.ev.departure_soc_pct is not None else 80.0
+    def __init__(self, site: SiteParams, settings: ForecastSettings, seed: int,
+                 inputs: pd.DataFrame, sessions: list[EvSession], twin: DigitalTwin):
+        self.fb = ForecastBuilder(site, settings, seed, inputs, sessions)
+        self.site, self.inputs, self.twin = site, inputs, twin
+        self.target = self.fb.target
 
     def _truth(self, t0: datetime, col: str) -> np.ndarray:
         i = self.inputs.index.get_loc(pd.Timestamp(t0))
-        return self.inputs[col].to_numpy(float)[i: i + self.n]
+        return self.inputs[col].to_numpy(float)[i: i + self.fb.n]
 
-    def build(self, t0: datetime, hist: History) -> Forecasts:
-        n = self.n
-        truth_weather = self.inputs[["t_amb_c", "ghi_w_per_m2"]]
-        ci = self.carbon.forecast(t0, self.inputs["ci_g_per_kwh"], n)
-        windows = [EvWindow(s.arrival_utc, s.departure_utc, self.target,
-                            s.trip_kwh if self.perfect else self._trip_estimate(t0))
-                   for s in self.sessions
-                   if s.departure_utc > t0 and s.arrival_utc < t0 + n * STEP]
-        prev = [s for s in self.sessions if s.departure_utc <= t0]
-        if prev:  # the previous departure anchors the first trip's drive energy
-            last = prev[-1]
-            windows.insert(0, EvWindow(last.arrival_utc, last.departure_utc, self.target, 0.0))
-        connected, drive, target = ev_series(windows, t0, n, self.site.model_dt_min, self.target)
-        if self.perfect:
-            t_amb, ghi = self._truth(t0, "t_amb_c"), self._truth(t0, "ghi_w_per_m2")
-            p_fix, draws = self._truth(t0, "p_fix_kw"), self._truth(t0, "dhw_draw_l")
-            p_pv = -self.twin.pv_available_kw(t0, n)
-        else:
-            wf = self.weather.forecast(t0, truth_weather, n)
-            t_amb, ghi = wf.t_amb_c, wf.ghi_w_per_m2
-            p_fix = self.load.forecast(t0, hist.before(t0, "p_fix_kw"), n)
-            draws = self.dhw.forecast(t0, hist.before(t0, "dhw_draw_l"), n).draw_l
-            p_pv = self.pv.forecast(t0, hist.before(t0, "p_pv_kw"),
-                                    hist.frame_before(t0, ["ghi_w_per_m2", "t_amb_c"]), wf)
-        return Forecasts(
-            t0_utc=t0, dt_base_min=self.site.model_dt_min, t_amb_c=np.asarray(t_amb, float),
-            ghi_w_per_m2=np.maximum(np.asarray(ghi, float), 0.0),
-            ci_g_per_kwh=np.maximum(np.asarray(ci, float), 0.0),
-            p_fix_kw=np.maximum(np.asarray(p_fix, float), 0.0),
-            p_pv_kw=np.minimum(np.asarray(p_pv, float), 0.0),
-            dhw_draw_l=np.maximum(np.nan_to_num(np.asarray(draws, float)), 0.0),
-            ev_connected=connected, ev_drive_kwh=drive, ev_departure_soc_pct=target)
+    def build(self, t0: datetime, hist: History | None = None) -> Forecasts:
+        n = self.fb.n
+        ci = self.fb.carbon.forecast(t0, self.inputs["ci_g_per_kwh"], n)
+        return forecasts_from(self.site, t0, self._truth(t0, "t_amb_c"),
+                              self._truth(t0, "ghi_w_per_m2"), ci, self._truth(t0, "p_fix_kw"),
+                              -self.twin.pv_available_kw(t0, n), self._truth(t0, "dhw_draw_l"),
+                              self.fb.ev(t0, trip_kwh=lambda s: s.trip_kwh))
 
-    def _trip_estimate(self, t0: datetime) -> float:
-        past = [s.trip_kwh for s in self.sessions if s.arrival_utc < t0 and s.trip_kwh > 0]
-        return float(np.mean(past[-10:])) if past else 10.0
+
+def forecaster(name: str, site: SiteParams, scn: Scenario, inputs: pd.DataFrame,
+               sessions: list[EvSession], twin: DigitalTwin):
+    """The forecast builder of controller ``name`` (``perfect``: the truth)."""
+    if name == "perfect":
+        return PerfectForecasts(site, scn.forecasts, scn.seed, inputs, sessions, twin)
+    return ForecastBuilder(site, scn.forecasts, scn.seed, inputs, sessions)
 
 
 def state_from(meas) -> PlantState:
@@ -168,21 +113,6 @@ def command_from(sp: Setpoints, grid_target_mode: bool = True) -> TwinCommand:
     return TwinCommand(phi_sh_kw=dict(sp.phi_sh_kw), dhw_on=sp.dhw_on, p_bat_kw=sp.p_bat_kw,
                        p_ev_kw=sp.p_ev_kw, p_pv_limit_kw=sp.p_pv_limit_kw,
                        p_flex_target_kw=sp.p_flex_target_kw if grid_target_mode else None)
-
-
-def setpoints_from_plan_step(plan: Plan, t0: datetime) -> Setpoints | None:
-    """The step of an earlier plan that covers ``t0`` as setpoints (fallback level 1)."""
-    for k, start in enumerate(plan.starts_utc):
-        end = start + timedelta(hours=float(plan.dt_h[k]))
-        if start <= t0 < end:
-            return Setpoints(
-                phi_sh_kw={r: float(v[k]) for r, v in plan.phi_sh_kw.items()},
-                p_sh_kw=float(plan.p_sh_kw[k]), dhw_on=bool(plan.z_dhw[k] >= 0.5),
-                p_dhw_kw=float(plan.p_dhw_kw[k]),
-                p_bat_kw=float(plan.p_bat_ch_kw[k] + plan.p_bat_ds_kw[k]),
-                p_ev_kw=float(plan.p_ev_ch_kw[k] + plan.p_ev_ds_kw[k]),
-                p_pv_limit_kw=None, valid_from_utc=t0, valid_until_utc=end)
-    return None
 
 
 class LoopController:
@@ -214,7 +144,7 @@ class LoopController:
             if self.flex is not None:
                 self.flex.service.abort(fc.t0_utc, f"MPC failed: {err}")
         if self.last_plan is not None:
-            sp = setpoints_from_plan_step(self.last_plan, fc.t0_utc)
+            sp = self.last_plan.step_at(fc.t0_utc)
             if sp is not None:
                 return sp, "previous_plan", time.perf_counter() - t, status
         plan = self.rules.make_step(state, fc)
@@ -262,7 +192,7 @@ def run_loop(name: str, site: SiteParams, twin: DigitalTwin, scn: Scenario, inpu
     ctl = controller or LoopController("baseline" if name == "baseline" else "mpc", site)
     if ctl.flex is not None:
         ctl.flex.envelope_s.clear()
-    fb = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=(name == "perfect"))
+    fb = forecaster(name, site, scn, inputs, sessions, twin)
     rows, departures = [], []
     arrival: tuple[datetime, float] | None = None  # (time, true SOC) of the current plug-in
     ev, target = site.ev, fb.target
@@ -307,7 +237,7 @@ def run_history(site: SiteParams, twin: DigitalTwin, scn: Scenario, inputs: pd.D
                 progress: Callable[[int], None] | None = None) -> pd.DataFrame:
     """The twin under the rule-based controller from history_start to start, as measured."""
     ctl = LoopController("baseline", site)
-    fb = ForecastBuilder(site, scn, inputs, sessions, twin, perfect=True)
+    fb = forecaster("perfect", site, scn, inputs, sessions, twin)
     rows = []
     t0 = scn.history_start_utc
     while t0 < scn.start_utc:

@@ -20,8 +20,7 @@ Files are parsed and validated once (cached); callers get copies.
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime
 from importlib import resources
 from importlib.resources.abc import Traversable
 from typing import IO
@@ -29,6 +28,8 @@ from typing import IO
 import numpy as np
 import pandas as pd
 
+from prosumer_daemon.domain.signals import EvSession
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.errors import DataError
 
 DATA_START_UTC = datetime(2021, 10, 25, 0, 0, tzinfo=UTC)
@@ -41,7 +42,7 @@ EV_CALENDAR_END_UTC = datetime(2022, 1, 2, 23, 0, tzinfo=UTC)
 """End of the simulated EV calendar (Monday 2022-01-03 00:00 Europe/Zurich); sessions that
 arrive before it may depart after it."""
 
-STEP = timedelta(minutes=15)
+STEP = QUARTER_HOUR
 COLUMNS = ("ci_g_per_kwh", "t_amb_c", "ghi_w_per_m2", "p_fix_kw", "dhw_draw_l")
 DATA_PACKAGE = "prosumer_daemon.simulation"
 DATA_SUBDIR = ("data", "reference_2021")
@@ -49,14 +50,6 @@ INPUTS_FILE = "inputs_15min.csv"
 EV_FILE = "ev_sessions.csv"
 
 
-@dataclass(frozen=True)
-class EvSession:
-    """One EV connection window: plugged in from ``arrival_utc`` to ``departure_utc``;
-    ``trip_kwh`` was driven since the previous departure."""
-
-    arrival_utc: datetime
-    departure_utc: datetime
-    trip_kwh: float
 
 
 def data_file(name: str) -> Traversable:

@@ -17,6 +17,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.forecasting.builder import ForecastSettings
 
 SHIPPED = Path(__file__).parent / "scenarios"
 
@@ -25,7 +26,7 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class ForecastSettings(_Strict):
+class ForecastSettingsModel(_Strict):
     weather_sigma_t_c_per_sqrt_h: float = Field(0.4, ge=0)
     weather_sigma_ghi_rel_per_sqrt_h: float = Field(0.08, ge=0)
     weather_issue_every_h: float = Field(12.0, gt=0)
@@ -44,7 +45,7 @@ class ScenarioModel(_Strict):
     site: str
     twin: str
     seed: int = 0
-    forecasts: ForecastSettings = Field(default_factory=ForecastSettings)
+    forecasts: ForecastSettingsModel = Field(default_factory=ForecastSettingsModel)
     identify: bool = True
 
     @field_validator("timezone")
@@ -120,5 +121,6 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
         end_utc=_local_midnight_utc(d0 + timedelta(days=n_days), m.timezone),
         history_start_utc=_local_midnight_utc(m.history_start, m.timezone),
         site_path=_resolve(m.site, path.parent), twin_path=_resolve(m.twin, path.parent),
-        seed=m.seed if seed is None else seed, forecasts=m.forecasts, identify=m.identify,
+        seed=m.seed if seed is None else seed,
+        forecasts=ForecastSettings(**m.forecasts.model_dump()), identify=m.identify,
     )

@@ -257,7 +257,7 @@ def test_dry_run_writes_nothing(site):
 def test_ev_schedule_file_is_reread_and_a_bad_edit_keeps_the_last_good(tmp_path):
     import os
 
-    from prosumer_daemon.runtime.forecast_source import EvSchedule
+    from adapters.ev_schedule import EvSchedule
 
     f = tmp_path / "ev.csv"
     f.write_text("arrival_utc,departure_utc,trip_kwh\n"

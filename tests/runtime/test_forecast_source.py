@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 from structlog.testing import capture_logs
 
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR as STEP
 from prosumer_daemon.errors import StorageError
+from prosumer_daemon.forecasting.builder import History
 from prosumer_daemon.runtime.forecast_source import HistorianForecasts
-from prosumer_daemon.simulation.experiment import STEP, History
 
 T0 = datetime(2021, 11, 15, 12, 0, tzinfo=UTC)
 
