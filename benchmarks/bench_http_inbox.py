@@ -22,7 +22,7 @@ import httpx
 from adapters.dso.auth import TokenStore
 from adapters.dso.http_api import create_app, serve_in_loop
 from adapters.dso.http_channel import HttpChannel
-from adapters.dso.pump import pump
+from prosumer_daemon.flex.pump import pump
 from prosumer_daemon.runtime.chaos import rss_mb
 
 TOKEN = "bench-token-" + "x" * 20

@@ -98,3 +98,12 @@ class StorageError(ProsumerError):
         super().__init__(message)
         self.kind = kind if kind in STORAGE_KINDS else "error"
         self.operation = operation
+
+
+class StateUnreadable(ProsumerError):
+    """A saved state document could not be read; it was moved to ``set_aside`` (None: it could
+    not be moved either)."""
+
+    def __init__(self, message: str, set_aside: str | None = None):
+        super().__init__(message)
+        self.set_aside = set_aside

@@ -129,6 +129,19 @@ class WriteJournal(Protocol):
     def interrupted(self) -> dict | None: ...
 
 
+class StateStore(Protocol):
+    """A small JSON document kept across restarts (e.g. the DSO commitments). ``load``: None
+    when nothing was saved; raises ``errors.StateUnreadable`` (the document set aside) when it
+    cannot be read or parsed; ``set_aside`` moves a document its reader refused out of the way
+    (returns where to, or None). ``save`` raises OSError when it cannot write."""
+
+    def load(self) -> dict | None: ...
+
+    def save(self, doc: dict) -> None: ...
+
+    def set_aside(self) -> str | None: ...
+
+
 # --- driver input ---------------------------------------------------------------------------
 
 

@@ -22,7 +22,7 @@ device:
   retries: 1
 
 points:
-  # --- setpoints: one contiguous block 100..109 → one FC16 --------------------------------
+  # --- setpoints: one contiguous block 100..106 → one FC16 --------------------------------
   p_bat_kw:
     address: 100
     type: DINT
@@ -63,6 +63,22 @@ points:
     min: 0
     max: 4294967295
     writable: true
+  # --- the battery inverter's grid-target mode (DSO windows; flex.grid_target_mode) --------
+  p_flex_target_kw:
+    address: 107
+    type: DINT
+    word_order: big
+    scale: 0.001               # W; the flexible circuits' sum the inverter holds (import > 0)
+    unit: kW
+    min: -30.0
+    max: 30.0
+    writable: true
+    description: grid-setpoint of the flexible circuits' meter while flex_target_enable
+  flex_target_enable:
+    address: 109
+    type: BOOL
+    writable: true
+    description: true inside an accepted DSO window (the inverter then ignores p_bat_kw)
   # --- measurements -------------------------------------------------------------------------
   soc_bat_pct:
     address: 200

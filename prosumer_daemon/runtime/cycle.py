@@ -117,6 +117,18 @@ class DeviceRoute:
     heartbeat_mod: int = 2**32
 
 
+def routes_for(devices_and_maps) -> list:
+    """A DeviceRoute per (device, point map): its writable points; heartbeat wrap from its
+    type (``point map``: ``points[name].writable/.type``, e.g. ``adapters.points.PointMap``)."""
+    routes = []
+    for dev, pm in devices_and_maps:
+        pts = frozenset(n for n, p in pm.points.items() if p.writable)
+        hb = pm.points.get("heartbeat")
+        mod = 2**16 if hb is not None and hb.type in ("UINT", "INT") else 2**32
+        routes.append(DeviceRoute(dev, pts, mod))
+    return routes
+
+
 @dataclass(frozen=True)
 class CycleOptions:
     site_id: str = "site"

@@ -197,3 +197,26 @@ class Guard:
                          f"-> {_fmt(c)} (limits win over the rate limit)")
             v = c
         return v
+
+
+def guard_for(site: SiteParams, point_maps) -> Guard:
+    """The Guard with the site's device limits intersected with the point maps' min/max
+    (``point_maps``: objects with ``points[name].min/.max``, e.g. ``adapters.points.PointMap``)."""
+    pv_max = max((pm.points["p_pv_limit_kw"].max or 0.0 for pm in point_maps
+                  if "p_pv_limit_kw" in pm.points), default=None)
+    limits = limits_from_site(site, pv_max if pv_max is not None else 0.0)
+    if pv_max is None:
+        limits.pop("p_pv_limit_kw")
+    if any("p_flex_target_kw" in pm.points for pm in point_maps):  # grid-target mode
+        b, ev = site.battery, site.ev
+        limits["p_flex_target_kw"] = (
+            -(b.p_ds_max_kw + ev.p_ds_max_kw + (pv_max or 0.0)),
+            site.space_heating.p_max_kw + site.dhw.p_max_kw + b.p_ch_max_kw + ev.p_ch_max_kw)
+    for pm in point_maps:
+        for name, p in pm.points.items():
+            if name in limits:
+                lo, hi = limits[name]
+                lo = lo if p.min is None else max(lo, p.min)
+                hi = hi if p.max is None else min(hi, p.max)
+                limits[name] = (lo, max(lo, hi))
+    return Guard(limits)

@@ -1,47 +1,29 @@
-"""The paper's flexibility experiment in the virtual testbed: every cycle the MPC's envelope is
-published to an in-memory FlexService; scripted DSO requests arrive at their send time, are
-validated against the current envelope and re-verified by an MPC solve; accepted windows are
-tracked by the MPC (immediate re-solve); delivery is measured on the twin. Pure orchestration of
-core parts (no IO)."""
+"""The paper's flexibility experiment in the virtual testbed: the production envelope phase
+(``runtime.envelope_stage.FlexStage``) publishes every cycle's envelope over the ``FlexChannel``
+port to ``EmulatedDso``, which sends scripted or random requests at their send time and logs the
+answers; the stage validates them against the envelope and re-verifies them (``flex.agent``);
+delivery is measured on the twin and summarised here (``flex_kpis``, ``flex_summary``). No IO."""
 
 from __future__ import annotations
 
-import time
+import json
 import uuid
-from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 import numpy as np
 import pandas as pd
 
 from prosumer_daemon.domain.params import SiteParams
-from prosumer_daemon.domain.plan import Plan
-from prosumer_daemon.domain.signals import Forecasts, PlantState
-from prosumer_daemon.errors import SolveError
-from prosumer_daemon.flex.bands import duration_steps
-from prosumer_daemon.flex.envelope import Envelope, build_envelope
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
+from prosumer_daemon.flex.bands import Bands, duration_steps
 from prosumer_daemon.flex.service import FlexService
-from prosumer_daemon.optimization.envelope import EnvelopeProblems
-from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
+from prosumer_daemon.ports import Incoming
+from prosumer_daemon.simulation.dso_emulator import sample_boundary, sample_request
 
-# a request may add at most this much planned comfort deficit over the horizon (K·h), compared with
-# the plan without it: per room, and for the tank
-MAX_ROOM_EXTRA_KH = 0.25
-MAX_TANK_EXTRA_KH = 0.5
 # a delivered request "kept comfort" if no room lost more than this during its window + rebound
 COMFORT_KEPT_KH = 0.1
-HARD_TOL_KW = 0.01  # "the request as a hard constraint" in the under-promise check
-ENVELOPE_TIMES_KEEP = 10_000  # FlexAgent.envelope_s: the last envelope timings (≈ 100 days)
-
-
-def deficit_kh(plan: Plan) -> dict[str, float]:
-    """Planned K·h below the (planning) lower bounds per room and for the tank ("dhw")."""
-    dt = plan.dt_h
-    out = {r: float(np.sum(np.maximum(plan.t_room_lo_c[r][1:] - t[1:], 0.0) * dt))
-           for r, t in plan.t_room_c.items()}
-    out["dhw"] = float(np.sum(np.maximum(plan.t_dhw_lo_c[1:] - plan.t_dhw_c[1:], 0.0) * dt))
-    return out
 
 
 @dataclass(frozen=True)
@@ -90,168 +72,120 @@ class RequestLog:
     verification_feasible: bool | None = None
 
 
-@dataclass
-class FlexAgent:
-    """Envelope export and DSO request handling around an MpcController."""
+class EmulatedDso:
+    """The DSO of the flexibility experiment as a ``FlexChannel`` in process: it reads each
+    published envelope, sends its scripted requests at their send time and, with ``random_dso``,
+    samples one request every ``every_h`` from the current envelope (``dso_emulator``); it logs
+    every answer (``logs``) and keeps the lifecycle messages (``received``). ``checker(start,
+    end, p)``: for a request the envelope rejected, could the building have held it (the
+    under-promise check; ``FlexAgent.feasible_hard``)."""
 
-    site: SiteParams
-    mpc: MpcController
-    requests: list[ScriptedRequest]
-    site_id: str = "virtual-site"
-    random_dso: RandomDso | None = None
-    service: FlexService = field(init=False)
-    logs: list[RequestLog] = field(default_factory=list)
-    envelopes: int = 0
-    check_rejections: bool = False  # re-check envelope rejections by a verification solve
-    # re-solve the MPC after an acceptance instead of executing the verification plan (the
-    # behaviour before issue 11; kept as the benchmark's baseline)
-    resolve_after_accept: bool = False
-    envelope_s: deque[float] = field(
-        default_factory=lambda: deque(maxlen=ENVELOPE_TIMES_KEEP))
-
-    def __post_init__(self) -> None:
-        self.service = FlexService(self.site_id, self.site.flex, verify=self._verify)
-        self.verified_plan: Plan | None = None  # the last accepted request's verification plan
-        self._problems: dict = {}
-        self._pending = sorted(self.requests, key=lambda r: r.sent_utc)
-        self._state: PlantState | None = None
-        self._fc: Forecasts | None = None
-        self._plan: Plan | None = None
-        self._rng = np.random.default_rng(self.random_dso.seed if self.random_dso else 0)
+    def __init__(self, site_id: str, requests=(), random_dso: RandomDso | None = None,
+                 checker: Callable[[datetime, datetime, float], bool] | None = None):
+        self.site_id = site_id
+        self.random_dso, self.checker = random_dso, checker
+        self._pending = sorted(requests, key=lambda r: r.sent_utc)
+        self._rng = np.random.default_rng(random_dso.seed if random_dso else 0)
         self._next_random: datetime | None = None
         self._random_sent = 0
+        self.envelope: dict | None = None
+        self._bands: Bands | None = None
+        self.logs: list[RequestLog] = []
+        self._by_source: dict[str, RequestLog] = {}
+        self.received: list[dict] = []
+        self._batch: list[RequestLog] = []
 
-    def _bounds_problems(self) -> EnvelopeProblems:
-        key = self.mpc.grid
-        if key not in self._problems:
-            self._problems = {key: EnvelopeProblems(self.site, key)}
-        return self._problems[key]
+    def publish(self, message: dict) -> None:
+        if message.get("type") == "FlexEnvelope":
+            self.envelope = message
+            self._bands = Bands.from_lists([[tuple(b) for b in row] for row in message["bands"]],
+                                           [s["dt_h"] for s in message["steps"]])
+        else:
+            self.received.append(message)
 
-    def envelope(self, plan: Plan, fc: Forecasts) -> Envelope:
-        t = time.perf_counter()
-        bounds = self._bounds_problems().bounds(self.mpc.last_inputs, plan)
-        accepted = tuple(uuid.UUID(w[3]) for w in self.service.windows())
-        env = build_envelope(self.site, self.site_id, plan, bounds, fc,
-                             self.service.next_sequence(), accepted=accepted,
-                             energy_margin_rel=self.service.energy_margin_rel)
-        self.service.publish(env)
-        self.envelopes += 1
-        self.envelope_s.append(time.perf_counter() - t)
-        return env
+    def _now(self) -> datetime:
+        return datetime.fromisoformat(self.envelope["valid_from"].replace("Z", "+00:00"))
 
-    def _verification(self, start: datetime, end: datetime, p: float, tol: float
-                      ) -> tuple[str | None, Plan | None]:
-        """The verification solve and its comfort check: (problem or None, plan)."""
-        try:
-            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol,
-                                   accepted=self._windows())
-        except SolveError as err:
-            return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}", None
-        with_req, without = deficit_kh(plan), deficit_kh(self._plan)
-        for name, kh in with_req.items():
-            extra = kh - without[name]
-            limit = MAX_TANK_EXTRA_KH if name == "dhw" else MAX_ROOM_EXTRA_KH
-            if extra > limit:
-                what = "the tank" if name == "dhw" else f"room {name}"
-                return f"{what} would lose {extra:.2f} K·h more comfort than without it", plan
-        return None, plan
+    def _busy(self, now: datetime) -> list[tuple[datetime, datetime]]:
+        return [(log.request.start_utc, log.request.end_utc) for log in self.logs
+                if log.decision == "ACCEPTED" and log.request.end_utc > now]
 
-    def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
-        """Re-verify with the request as a hard constraint, together with every request accepted
-        so far — earlier ones of the same batch included (the service registers an accepted
-        request at once) — and refuse it if the building cannot hold them all or if it costs
-        comfort the plan without it would not lose. An accepted request's verification plan
-        becomes the plan the next request is compared with, and the cycle's plan
-        (``verified_plan``): no second solve."""
-        problem, plan = self._verification(start, end, p,
-                                           tol * self.site.flex.plan_tolerance_share)
-        if problem is None:
-            self._plan = self.verified_plan = plan
-        return problem
-
-    def after_plan(self, state: PlantState, fc: Forecasts, plan: Plan) -> Plan:
-        """Publish this cycle's envelope, take the requests due, re-solve if one was accepted."""
-        self._state, self._fc, self._plan = state, fc, plan
-        self.verified_plan = None
-        env = self.envelope(plan, fc)
-        t0 = fc.t0_utc
-        accepted = False
-        self._sample_random(env, t0)
-        while self._pending and self._pending[0].sent_utc <= t0:
-            r = self._pending.pop(0)
-            t = time.perf_counter()
-            log = RequestLog(request=r, request_id=uuid.uuid4(),
-                             expect=getattr(r, "expect", None))
-            i = env.index_of(r.start_utc)
-            if i is not None and i < env.n:
-                log.envelope_duration_h = duration_steps(env.bands, i, r.power_kw) * 0.25
-            msg = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": r.sent_utc,
-                   "site_id": self.site_id, "request_id": str(log.request_id), "revision": 1,
-                   "envelope_id": str(env.id), "window_start": r.start_utc,
-                   "window_end": r.end_utc, "power_kw": r.power_kw,
-                   "tolerance_kw": r.tolerance_kw}
-            resp = self.service.request(_as_request(msg), t0)
-            log.decision, log.reason = resp.result, resp.reason
-            log.reason_code = resp.reason_code.value if resp.reason_code else None
-            if log.reason_code in ("OUTSIDE_ENVELOPE", "POWER_LIMIT") and self.check_rejections:
-                # the request held hard (the envelope is for the exact power, the tolerance
-                # is the delivery's): could the building have done it, comfort kept?
-                problem, _ = self._verification(r.start_utc, r.end_utc, r.power_kw,
-                                                HARD_TOL_KW)
-                log.verification_feasible = problem is None
-            if resp.result == "ACCEPTED":
-                accepted = True
-                self.mpc.set_windows(self._windows())
-                plan = (self.mpc.make_step(state, fc) if self.resolve_after_accept
-                        else self.verified_plan)  # holds every accepted request: no re-solve
-                log.response_s = time.perf_counter() - t
-            self.logs.append(log)
-        if not accepted:
-            self.mpc.set_windows(self._windows())
-        return plan
-
-    def _sample_random(self, env: Envelope, t0: datetime) -> None:
+    def _sample_random(self, now: datetime) -> None:
         d = self.random_dso
         if d is None or self._random_sent >= d.count:
             return
         if self._next_random is None:
-            self._next_random = t0
-        if t0 < self._next_random:
+            self._next_random = now
+        if now < self._next_random:
             return
-        from prosumer_daemon.flex.dso_emulator import sample_boundary, sample_request
-
-        busy = [(s, e) for s, e, _, _ in self.service.windows()]
-        doc = env.message.model_dump(mode="json")
         if d.boundary:
-            p = sample_boundary(doc, env.bands, self._rng, t0, busy=busy)
+            p = sample_boundary(self.envelope, self._bands, self._rng, now,
+                                busy=self._busy(now))
         else:
             inside = self._rng.random() < d.inside_share
-            p = sample_request(doc, env.bands, self._rng, t0, inside=inside, busy=busy)
-        self._next_random = t0 + timedelta(hours=d.every_h)
+            p = sample_request(self.envelope, self._bands, self._rng, now, inside=inside,
+                               busy=self._busy(now))
+        self._next_random = now + timedelta(hours=d.every_h)
         if p is None:
             return
         self._random_sent += 1
         m = p.message
         self._pending.insert(0, SampledRequest(
             datetime.fromisoformat(m["window_start"]), datetime.fromisoformat(m["window_end"]),
-            m["power_kw"], t0, None, p.expect))
+            m["power_kw"], now, None, p.expect))
 
-    def _windows(self) -> list[TrackingWindow]:
-        return [TrackingWindow(s, e, p, rid) for s, e, p, rid in self.service.windows()]
+    def receive(self) -> list[Incoming]:
+        if self.envelope is None:
+            return []
+        now = self._now()
+        self._sample_random(now)
+        out, self._batch = [], []
+        while self._pending and self._pending[0].sent_utc <= now:
+            r = self._pending.pop(0)
+            log = RequestLog(request=r, request_id=uuid.uuid4(),
+                             expect=getattr(r, "expect", None))
+            k = (r.start_utc - now) / QUARTER_HOUR
+            if abs(k - round(k)) < 1e-9 and 0 <= round(k) < len(self.envelope["steps"]):
+                log.envelope_duration_h = duration_steps(self._bands, int(round(k)),
+                                                         r.power_kw) * 0.25
+            msg = {"type": "FlexRequest", "schema_version": "1.0",
+                   "sent_at": r.sent_utc.isoformat(), "site_id": self.site_id,
+                   "request_id": str(log.request_id), "revision": 1,
+                   "envelope_id": self.envelope["envelope_id"],
+                   "window_start": r.start_utc.isoformat(), "window_end": r.end_utc.isoformat(),
+                   "power_kw": r.power_kw}
+            if r.tolerance_kw is not None:
+                msg["tolerance_kw"] = r.tolerance_kw
+            source = f"emulated-dso/{log.request_id}"
+            self._by_source[source] = log
+            self.logs.append(log)
+            self._batch.append(log)
+            out.append(Incoming(source, json.dumps(msg).encode(), now))
+        return out
 
-    def after_step(self, t0: datetime, p_flex_kw: float) -> None:
-        self.service.record(t0, p_flex_kw, t0 + timedelta(minutes=15))
-        self.mpc.set_windows(self._windows())
+    def reply(self, incoming: Incoming, message: dict) -> None:
+        log = self._by_source.get(incoming.source)
+        if log is None or message.get("type") != "FlexRequestResponse":
+            self.received.append(message)
+            return
+        log.decision, log.reason = message["result"], message.get("reason", "")
+        log.reason_code = message.get("reason_code")
+        r = log.request
+        if log.reason_code in ("OUTSIDE_ENVELOPE", "POWER_LIMIT") and self.checker is not None:
+            # the request held hard (the envelope is for the exact power, the tolerance is
+            # the delivery's): could the building have done it, comfort kept?
+            log.verification_feasible = self.checker(r.start_utc, r.end_utc, r.power_kw)
+
+    def timings(self, response_s: list[float]) -> None:
+        """The stage's request → plan times of this cycle's acceptances, in order."""
+        accepted = [log for log in self._batch if log.decision == "ACCEPTED"]
+        for log, t in zip(accepted, response_s, strict=False):
+            log.response_s = t
+        self._batch = []
 
 
-def _as_request(msg: dict):
-    from prosumer_daemon.flex.messages import FlexRequest
-
-    return FlexRequest.model_validate({k: v for k, v in msg.items() if v is not None})
-
-
-def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
-              reference: pd.DataFrame | None = None) -> list[dict]:
+def flex_kpis(dso: EmulatedDso, service: FlexService, site: SiteParams, df: pd.DataFrame,
+              rooms: list[str], reference: pd.DataFrame | None = None) -> list[dict]:
     """Per request: decision, tracking error, energies, comfort during/after, end states.
 
     With ``reference`` (the same controller's run without requests, on identical inputs) the
@@ -259,8 +193,8 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
     request changed, not what the week did anyway (e.g. room 273's window openings)."""
     out = []
     starts = pd.DatetimeIndex(df["start_utc"])
-    rebound = timedelta(hours=agent.site.flex.rebound_horizon_h)
-    for log in agent.logs:
+    rebound = timedelta(hours=site.flex.rebound_horizon_h)
+    for log in dso.logs:
         r = log.request
         e = {"window_start": r.start_utc.isoformat(), "window_end": r.end_utc.isoformat(),
              "power_kw": r.power_kw, "sent_at": r.sent_utc.isoformat(),
@@ -271,7 +205,7 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
              "envelope_duration_h": log.envelope_duration_h,
              "request_to_setpoints_s": log.response_s,
              "verification_feasible": log.verification_feasible}
-        c = agent.service.commitments.get(log.request_id)
+        c = service.commitments.get(log.request_id)
         if c is not None:
             win = (starts >= r.start_utc) & (starts < r.end_utc)
             after = (starts >= r.end_utc) & (starts < r.end_utc + rebound)
@@ -312,10 +246,10 @@ def flex_kpis(agent: FlexAgent, df: pd.DataFrame, rooms: list[str],
             e["delivered_within_tolerance"] = bool(len(err)) and bool(np.all(np.abs(err)
                                                                             <= tol + 1e-9))
             e["comfort_kept"] = comfort <= COMFORT_KEPT_KH
-            reports = [m for m in agent.service.outbox if getattr(m, "type", "") ==
-                       "FlexDeliveryReport" and m.request_id == log.request_id]
+            reports = [m for m in dso.received if m.get("type") == "FlexDeliveryReport"
+                       and m.get("request_id") == str(log.request_id)]
             if reports:
-                e["delivery_summary"] = reports[-1].summary.model_dump()
+                e["delivery_summary"] = reports[-1]["summary"]
         out.append(e)
     return out
 

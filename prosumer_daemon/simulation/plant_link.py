@@ -5,9 +5,10 @@
   measurements are stamped at the measuring time; a 15-min step's means and totals (load, PV,
   DHW draw) at the step's **start** (as the virtual experiment's ``History``).
   ``t_dhw_c`` is the tank's *mean* temperature (the controller's state).
-* ``command_from_points``: the values the simulated PLC and inverter hold → the ``TwinCommand``
-  the plant executes — or ``None`` when the PLC's own safety logic (DESIGN §6) would ignore the
-  supervisor: the heartbeat did not move or the lease (``valid_until_epoch_s``) has run out.
+* ``in_control`` / ``command_from_values`` / ``command_from_points``: the values the PLC and
+  inverter hold → the ``TwinCommand`` the plant executes — unless the PLC's own safety logic
+  (DESIGN §6) ignores the supervisor: the heartbeat did not move or the lease
+  (``valid_until_epoch_s``) has run out.
 * ``setpoints_from_command``: the executed command as ``Setpoints`` (for the per-step table).
 * ``DepartureTracker``: EV departures with the reachability rule of the virtual experiment.
 No IO, no adapters.
@@ -58,26 +59,43 @@ def history_rows(index: Iterable[datetime], columns: Mapping[str, Iterable[float
     return rows
 
 
-def command_from_points(values: Mapping[str, float | bool | int], rooms: Iterable[str],
-                        now_utc: datetime, previous_heartbeat: int | None,
-                        p_pv_max_kw: float | None = None) -> TwinCommand | None:
-    """The PLC/inverter point values → TwinCommand; None when the PLC would use local control
-    (heartbeat unchanged since ``previous_heartbeat`` or lease expired at ``now_utc``)."""
+def in_control(values: Mapping[str, float | bool | int], now_utc: datetime,
+               previous_heartbeat: int | None) -> bool:
+    """Does the PLC follow the supervisor? Its heartbeat moved since ``previous_heartbeat`` and
+    the lease (``valid_until_epoch_s``) has not run out at ``now_utc`` (DESIGN §6)."""
     hb = values.get("heartbeat")
     until = values.get("valid_until_epoch_s")
     if hb is None or until is None or (previous_heartbeat is not None
                                        and int(hb) == int(previous_heartbeat)):
-        return None
-    if float(until) <= now_utc.timestamp():
-        return None
+        return False
+    return float(until) > now_utc.timestamp()
+
+
+def command_from_values(values: Mapping[str, float | bool | int], rooms: Iterable[str],
+                        p_pv_max_kw: float | None = None) -> TwinCommand:
+    """Point values (of every device) → the TwinCommand the plant executes; a PV limit at the
+    inverter's maximum means "no limit"; ``p_flex_target_kw`` counts only with
+    ``flex_target_enable``."""
     pv = values.get("p_pv_limit_kw")
     if pv is not None and p_pv_max_kw is not None and float(pv) >= p_pv_max_kw - 1e-6:
-        pv = None  # the maximum means "no limit"
+        pv = None
+    target = values.get("p_flex_target_kw") if values.get("flex_target_enable") else None
     return TwinCommand(
         phi_sh_kw={r: float(values.get(f"phi_sh_{r}_kw", 0.0)) for r in rooms},
         dhw_on=bool(values.get("dhw_on", False)), p_bat_kw=float(values.get("p_bat_kw", 0.0)),
         p_ev_kw=float(values.get("p_ev_kw", 0.0)),
-        p_pv_limit_kw=None if pv is None else float(pv))
+        p_pv_limit_kw=None if pv is None else float(pv),
+        p_flex_target_kw=None if target is None else float(target))
+
+
+def command_from_points(values: Mapping[str, float | bool | int], rooms: Iterable[str],
+                        now_utc: datetime, previous_heartbeat: int | None,
+                        p_pv_max_kw: float | None = None) -> TwinCommand | None:
+    """One device's point values → TwinCommand; None when the PLC would use local control
+    (``in_control`` is false)."""
+    if not in_control(values, now_utc, previous_heartbeat):
+        return None
+    return command_from_values(values, rooms, p_pv_max_kw)
 
 
 def setpoints_from_command(cmd: TwinCommand, t0_utc: datetime, p_sh_kw: float = 0.0,

@@ -6,11 +6,11 @@ from datetime import timedelta
 from factories import FLEX_T0 as T0
 from factories import make_envelope
 
-from adapters.dso.emulator import FileDso
 from adapters.dso.files import FileChannel
-from adapters.dso.pump import publish_envelope, pump
 from prosumer_daemon.domain.params import FlexParams
+from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.flex.service import FlexService
+from prosumer_daemon.simulation.dso_folder import FileDso
 
 
 def test_emulated_dso_round_trip(tmp_path):

@@ -14,7 +14,7 @@ from factories import make_envelope, make_service, req, revocation
 
 from adapters.dso import files as files_mod
 from adapters.dso.files import FileChannel
-from adapters.dso.pump import publish_envelope, pump
+from prosumer_daemon.flex.pump import publish_envelope, pump
 
 
 @pytest.fixture

@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, load_tokens
 from adapters.dso.http_api import HttpChannel, create_app, serve, stop
-from adapters.dso.pump import publish_envelope, pump
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.flex.pump import publish_envelope, pump
 
 GOOD = "good-token-0123456789abcdef"
 EXPIRED = "old-token-0123456789abcdef"

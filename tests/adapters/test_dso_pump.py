@@ -6,7 +6,7 @@ from datetime import timedelta
 from factories import FLEX_T0 as T0
 from factories import make_envelope, make_service, req
 
-from adapters.dso.pump import publish_envelope, pump
+from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.ports import Incoming
 
 

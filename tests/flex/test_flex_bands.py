@@ -217,10 +217,11 @@ def test_envelope_keeps_the_margins_back_and_never_passes_the_baseline():
     from dataclasses import replace as dreplace
     from datetime import UTC, datetime
 
-    from prosumer_daemon.app import default_state, load_site, reference_forecasts
+    from prosumer_daemon.app import load_site
     from prosumer_daemon.flex.envelope import build_envelope
     from prosumer_daemon.optimization.envelope import EnvelopeProblems
     from prosumer_daemon.optimization.mpc import MpcController
+    from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
 
     site = load_site("config/site.example.yaml")
     t0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)

@@ -14,10 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prosumer_daemon.app import FlexStage, default_state, load_site, reference_forecasts
+from prosumer_daemon.app import load_site
 from prosumer_daemon.flex.bands import duration_steps
+from prosumer_daemon.flex.messages import FlexRequest
 from prosumer_daemon.optimization.mpc import MpcController
 from prosumer_daemon.ports import Incoming
+from prosumer_daemon.runtime.envelope_stage import FlexStage
+from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
 
 ROOT = Path(__file__).resolve().parents[2]
 T0 = datetime(2021, 11, 20, 14, 30, tzinfo=UTC)
@@ -109,13 +112,10 @@ def test_same_batch_pair_accepts_at_most_one_and_the_plan_holds_it(setup):
 def test_one_after_the_other_gets_the_same_answers(setup):
     site, fc, state = setup
     stage, plan = _stage(site, fc, state)
-    stage.agent.after_plan(state, fc, plan)
-    env = stage.agent.service.latest
+    env = stage.agent.publish_envelope(state, fc, plan)
     a, b = _pair(env)
-    from prosumer_daemon.simulation.flex_experiment import _as_request
-
-    first = stage.agent.service.request(_as_request(_msg(env, a)), T0)
-    stage.agent.mpc.set_windows(stage.agent._windows())
-    second = stage.agent.service.request(_as_request(_msg(env, b)), T0)
+    first = stage.agent.service.request(FlexRequest.model_validate(_msg(env, a)), T0)
+    stage.agent.sync_windows()
+    second = stage.agent.service.request(FlexRequest.model_validate(_msg(env, b)), T0)
     assert first.result == "ACCEPTED" and second.result == "REJECTED"
     assert second.reason_code == "LOCAL_CONSTRAINT"

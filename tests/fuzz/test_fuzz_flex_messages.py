@@ -26,9 +26,9 @@ from hypothesis import strategies as st
 from adapters.dso.auth import TokenStore
 from adapters.dso.files import FileChannel
 from adapters.dso.http_api import HttpChannel, create_app
-from adapters.dso.pump import publish_envelope, pump
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.messages import FlexActivationStatus, FlexRequestResponse, parse_message
+from prosumer_daemon.flex.pump import publish_envelope, pump
 
 FUZZ = settings(max_examples=100, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

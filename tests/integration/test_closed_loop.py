@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from prosumer_daemon.app import memory_field
 from prosumer_daemon.config import load_site_config
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.simulation.experiment import run_experiment
@@ -24,7 +25,8 @@ def short_run(tmp_path_factory):
         "twin": str(ROOT / "config/twin.example.yaml"), "seed": 7}))
     scn = load_scenario(str(scn_file))
     site = load_site_config(scn.site_path)
-    exp = run_experiment(scn, site, load_twin_config(scn.twin_path), ("mpc", "baseline"))
+    exp = run_experiment(scn, site, load_twin_config(scn.twin_path), ("mpc", "baseline"),
+                         field=memory_field)
     return scn, site, exp
 
 

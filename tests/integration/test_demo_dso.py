@@ -11,9 +11,9 @@ from datetime import datetime, timedelta
 
 import pytest
 
-from adapters.dso.emulator import FileDso
 from prosumer_daemon import app as root
-from prosumer_daemon.flex.dso_emulator import Planned
+from prosumer_daemon.simulation.dso_emulator import Planned
+from prosumer_daemon.simulation.dso_folder import FileDso
 
 STEPS = 4  # a one-hour window
 LEAD = timedelta(hours=2)

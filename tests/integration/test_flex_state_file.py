@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _stage(path):
     site = load_site_config(ROOT / "config/site.example.yaml")
-    return root.FlexStage(site, MpcController(site), site_id="t", state_path=path)
+    return root.flex_stage(site, MpcController(site), site_id="t", state_path=path)
 
 
 def test_missing_state_file_is_a_fresh_start(tmp_path):

@@ -105,7 +105,7 @@ class Service:
 
     async def start(self, stack, **plc) -> None:
         """``plc``: options of the simulated PLC (e.g. ``plc_types``: its program differs)."""
-        opc = root._plain_opcua(load_point_map(CONFIG / "points/plc-opcua.example.yaml"))
+        opc = root.plain_opcua(load_point_map(CONFIG / "points/plc-opcua.example.yaml"))
         mb = load_point_map(CONFIG / "points/inverter-modbus.example.yaml")
         self.plc = await stack.enter_async_context(SimOpcUaServer(opc, **plc))
         self.inv = await stack.enter_async_context(SimModbusServer(mb))

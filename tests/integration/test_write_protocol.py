@@ -15,11 +15,11 @@ from adapters.modbus.device import ModbusDevice
 from adapters.opcua.device import OpcUaDevice
 from adapters.points import load_point_map
 from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
-from prosumer_daemon.app import guard_for, routes_for
 from prosumer_daemon.config import load_site_config
 from prosumer_daemon.control.baseline import RuleBasedController
 from prosumer_daemon.ports import Sample
-from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
+from prosumer_daemon.runtime.cycle import Cycle, CycleOptions, routes_for
+from prosumer_daemon.runtime.guard import guard_for
 from prosumer_daemon.runtime.scheduler import SimulatedClock
 from prosumer_daemon.simulation.scenario import reference_forecasts
 

@@ -13,10 +13,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from prosumer_daemon.app import default_state, load_site, reference_forecasts
+from prosumer_daemon.app import load_site
 from prosumer_daemon.errors import SolveError
 from prosumer_daemon.optimization.envelope import EnvelopeProblems
 from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
+from prosumer_daemon.simulation.scenario import default_state, reference_forecasts
 
 ROOT = Path(__file__).resolve().parents[2]
 EPS = 1e-5

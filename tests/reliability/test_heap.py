@@ -6,7 +6,7 @@ import platform
 
 import pytest
 
-from prosumer_daemon import app
+from prosumer_daemon.runtime import memory as app
 
 GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 

@@ -21,7 +21,7 @@ from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, digest
 from adapters.dso.http_api import HttpChannel, create_app
-from adapters.dso.pump import publish_envelope, pump
+from prosumer_daemon.flex.pump import publish_envelope, pump
 
 GOOD = "sec-good-token-0123456789abcdef"
 EXPIRED = "sec-expired-token-0123456789ab"

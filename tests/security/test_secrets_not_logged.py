@@ -34,7 +34,6 @@ from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, load_tokens
 from adapters.dso.http_api import HttpChannel, create_app
-from adapters.dso.pump import publish_envelope, pump
 from adapters.errors import DeviceError
 from adapters.historian_sql import SqlHistorian, StorageError, engine_from_env, parse_mapping
 from adapters.historian_sql.connection import resolve_url
@@ -42,6 +41,7 @@ from adapters.opcua.device import OpcUaDevice
 from adapters.points import load_point_map
 from adapters.sim.plc_servers import SimOpcUaServer, make_certificate
 from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.runtime import logging as runtime_logging
 
 ROOT = Path(__file__).resolve().parents[2]

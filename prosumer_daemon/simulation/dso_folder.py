@@ -1,7 +1,7 @@
 """The DSO side of the file channel, for ``prosumer-daemon dso-emulator``: reads the building's
 ``outbox/`` (envelopes, answers, delivery reports) and drops requests into ``inbox/`` (written to
-a dotfile and renamed, as ``files.FileChannel`` asks). Decisions come from the pure
-``prosumer_daemon.flex.dso_emulator``."""
+a dotfile and renamed, as ``adapters.dso.files.FileChannel`` asks). Decisions come from the pure
+``prosumer_daemon.simulation.dso_emulator``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from prosumer_daemon.flex.bands import Bands
-from prosumer_daemon.flex.dso_emulator import Ledger, Planned, sample_request
+from prosumer_daemon.simulation.dso_emulator import Ledger, Planned, sample_request
 
 
 class FileDso:

@@ -1,0 +1,93 @@
+"""A field device in process memory (the ``FieldDevice`` port), for the virtual testbed.
+
+The PLC's memory for the points of one point map: a write checks every point as the real
+adapters do (``points.refusal``: unknown, read-only, type, range) and stores what the wire would
+carry (integers scaled and rounded, REAL as float32), each point on its own (no rollback), then
+reads back; ``values`` is what the PLC program sees. No network: ``simulate`` runs thousands of
+cycles through it; ``demo`` uses the simulated OPC UA / Modbus servers instead.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from adapters.points import PointMap, from_raw, refusal, to_raw
+from prosumer_daemon.domain.params import SiteParams
+from prosumer_daemon.errors import DeviceUnavailable
+from prosumer_daemon.ports import PointStatus, WriteResult
+
+
+class MemoryDevice:
+    def __init__(self, point_map: PointMap):
+        self.map = point_map
+        self.name = point_map.device.name
+        self.values: dict[str, float | bool | int] = {}
+        self._connected = False
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    async def connect(self) -> None:
+        self._connected = True
+
+    async def close(self) -> None:
+        self._connected = False
+
+    def _stored(self, name: str, value):
+        p = self.map.points[name]
+        raw = to_raw(p, value)
+        if p.type == "REAL":
+            raw = float(np.float32(raw))
+        v = from_raw(p, raw)
+        return int(v) if p.is_integer and p.scale == 1 and p.offset == 0 else v
+
+    async def read(self, points: Sequence[str]) -> dict[str, PointStatus]:
+        if not self._connected:
+            raise DeviceUnavailable(f"{self.name}: not connected", self.name)
+        out = {}
+        for n in points:
+            if n not in self.map.points:
+                out[n] = PointStatus(n, False, error=f"{n}: unknown point")
+            else:
+                out[n] = PointStatus(n, True, self.values.get(n, 0))
+        return out
+
+    async def write(self, values: Mapping[str, float | bool | int]) -> WriteResult:
+        if not self._connected:
+            raise DeviceUnavailable(f"{self.name}: not connected", self.name)
+        statuses = []
+        for n, v in values.items():
+            why = refusal(n, self.map.points.get(n), v)
+            if why:
+                statuses.append(PointStatus(n, False, v, why))
+                continue
+            self.values[n] = self._stored(n, v)
+            statuses.append(PointStatus(n, True, self.values[n]))
+        return WriteResult(tuple(statuses), verified=all(s.ok for s in statuses))
+
+
+def testbed_maps(site: SiteParams, plc_example: PointMap, inverter_example: PointMap
+                 ) -> tuple[PointMap, PointMap]:
+    """The PLC and inverter point maps of a virtual building: the example maps with one
+    ``phi_sh_<room>_kw`` per room of ``site`` (the example's first room point as the pattern,
+    its maximum the room's), and without the grid-target points when the site has no such mode
+    (``flex.grid_target_mode`` false)."""
+    pts = dict(plc_example.points)
+    rooms = [n for n in pts if n.startswith("phi_sh_")]
+    pattern = pts[rooms[0]]
+    for n in rooms:
+        del pts[n]
+    sh = site.space_heating
+    for r in site.rooms:
+        hi = r.phi_max_kw if r.phi_max_kw is not None else sh.p_max_kw * sh.cop
+        pts[f"phi_sh_{r.name}_kw"] = pattern.model_copy(update={
+            "node": f"s=MAIN.stSupervisor.fPhiSh_{r.name}", "max": float(hi), "description": ""})
+    plc = plc_example.model_copy(update={"points": pts})
+    inv_pts = dict(inverter_example.points)
+    if not site.flex.grid_target_mode:
+        for n in ("p_flex_target_kw", "flex_target_enable"):
+            inv_pts.pop(n, None)
+    return plc, inverter_example.model_copy(update={"points": inv_pts})
