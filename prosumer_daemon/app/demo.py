@@ -99,6 +99,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from adapters.opcua.device import OpcUaDevice
     from adapters.points import load_point_map
     from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
+    from prosumer_daemon.domain.timegrid import QUARTER_HOUR as STEP
     from prosumer_daemon.forecasting.builder import ForecastBuilder, History
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions, cycle_id_for, routes_for
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts
@@ -106,7 +107,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from prosumer_daemon.runtime.memory import cap_arenas, trim_heap
     from prosumer_daemon.runtime.scheduler import SimulatedTrigger
     from prosumer_daemon.simulation import plant_link
-    from prosumer_daemon.simulation.experiment import STEP, prepare
+    from prosumer_daemon.simulation.experiment import prepare
     from prosumer_daemon.simulation.kpis import kpis
     from prosumer_daemon.simulation.scenario_config import load_scenario
     from prosumer_daemon.simulation.testbed import ClosedLoop, PlantDevice

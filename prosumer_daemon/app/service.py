@@ -53,11 +53,12 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
     import asyncio
     from datetime import timedelta
 
+    from prosumer_daemon.domain.timegrid import QUARTER_HOUR
     from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
     from prosumer_daemon.runtime.health import Notifier, write_status
     from prosumer_daemon.runtime.logging import configure
     from prosumer_daemon.runtime.reload import ConfigReloader
-    from prosumer_daemon.runtime.scheduler import SLOT, CycleScheduler, current_slot
+    from prosumer_daemon.runtime.scheduler import CycleScheduler, current_slot
 
     configure(json=True)
     cap_arenas()
@@ -89,7 +90,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
 
     async def one(t0):
         if period_s is not None:  # accelerated: consecutive quarter hours from the first fire
-            t0 = planned[-1] + SLOT if planned else current_slot(t0)
+            t0 = planned[-1] + QUARTER_HOUR if planned else current_slot(t0)
             planned.append(t0)
         r = reloader.poll()
         if r.reloaded:

@@ -8,6 +8,8 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
+from prosumer_daemon.domain.timegrid import iso_utc
+
 
 @dataclass(frozen=True)
 class SolveReport:
@@ -55,8 +57,6 @@ class Setpoints:
         return d
 
 
-def _iso(t: datetime) -> str:
-    return t.isoformat().replace("+00:00", "Z")
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,7 +127,7 @@ class Plan:
         steps = []
         for k in range(self.n):
             steps.append({
-                "start": _iso(self.starts_utc[k]),
+                "start": iso_utc(self.starts_utc[k]),
                 "dt_h": float(self.dt_h[k]),
                 "t_room_c": {r: float(self.t_room_c[r][k]) for r in rooms},
                 "phi_sh_kw": {r: float(self.phi_sh_kw[r][k]) for r in rooms},
@@ -159,7 +159,7 @@ class Plan:
         n = self.n
         tgt = self.ev_target_soc_pct[n]
         final = {
-            "time": _iso(self.t0_utc + timedelta(hours=float(np.sum(self.dt_h)))),
+            "time": iso_utc(self.t0_utc + timedelta(hours=float(np.sum(self.dt_h)))),
             "t_room_c": {r: float(self.t_room_c[r][n]) for r in rooms},
             "t_dhw_c": float(self.t_dhw_c[n]),
             "soc_bat_pct": float(self.soc_bat_pct[n]),
@@ -173,13 +173,13 @@ class Plan:
         }
         departures = [
             {"boundary": int(k),
-             "time": _iso(self.t0_utc + timedelta(hours=float(np.sum(self.dt_h[:k])))),
+             "time": iso_utc(self.t0_utc + timedelta(hours=float(np.sum(self.dt_h[:k])))),
              "target_soc_pct": float(self.ev_target_soc_pct[k]),
              "planned_soc_pct": float(self.soc_ev_pct[k])}
             for k in range(1, n + 1) if not np.isnan(self.ev_target_soc_pct[k])]
         return {
             "controller": self.controller,
-            "t0": _iso(self.t0_utc),
+            "t0": iso_utc(self.t0_utc),
             "report": self.report.to_dict(),
             "setpoints": self.setpoints.to_dict(),
             "steps": steps,

@@ -8,7 +8,7 @@ states live on boundaries 0..N, inputs on steps 0..N-1.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 
 import numpy as np
 
@@ -16,6 +16,13 @@ from prosumer_daemon.errors import ConfigError
 
 QUARTER_HOUR = timedelta(minutes=15)
 """The base step of every 15-min series and the cycle period (DESIGN §1)."""
+
+
+
+def iso_utc(t: datetime) -> str:
+    """``t`` as ISO 8601 in UTC with a ``Z`` (the form of every message and record)."""
+    return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
+
 
 DEFAULT_STEPS_MIN: tuple[int, ...] = (15,) * 4 + (30,) * 12 + (60,) * 17
 UNIFORM_STEPS_MIN: tuple[int, ...] = (15,) * 96

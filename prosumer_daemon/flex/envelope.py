@@ -18,11 +18,11 @@ import numpy as np
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan
 from prosumer_daemon.domain.signals import Forecasts
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.flex.bands import Bands, compute_bands, grid_form, interpolate_cumulative
 from prosumer_daemon.flex.messages import FlexEnvelope
 from prosumer_daemon.optimization.envelope import EnergyBounds
 
-RESOLUTION = timedelta(minutes=15)
 POWER_LEVEL_STEP_KW = 1.0
 
 
@@ -55,7 +55,7 @@ class Envelope:
 
     def index_of(self, t: datetime) -> int | None:
         """Boundary index of ``t`` on the 15-min grid, or None if not on it / outside."""
-        k = (t - self.t0_utc) / RESOLUTION
+        k = (t - self.t0_utc) / QUARTER_HOUR
         if abs(k - round(k)) > 1e-9 or not 0 <= round(k) <= self.n:
             return None
         return int(round(k))
@@ -109,9 +109,9 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBou
     msg = FlexEnvelope(
         sent_at=now_utc or t0, site_id=site_id, envelope_id=uuid.uuid4(), sequence=sequence,
         valid_from=t0, valid_until=t0 + timedelta(minutes=site.flex.envelope_validity_min),
-        resolution=RESOLUTION, min_lead_time=timedelta(minutes=site.flex.min_lead_time_min),
+        resolution=QUARTER_HOUR, min_lead_time=timedelta(minutes=site.flex.min_lead_time_min),
         trajectory_independent=False,
-        steps=[{"start": t0 + k * RESOLUTION, "dt_h": 0.25} for k in range(n)],
+        steps=[{"start": t0 + k * QUARTER_HOUR, "dt_h": 0.25} for k in range(n)],
         baseline_kw=[float(v) for v in baseline],
         energy_bounds={"upper_kwh": [float(v) for v in upper],
                        "lower_kwh": [float(v) for v in lower]},

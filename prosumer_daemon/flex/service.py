@@ -26,16 +26,17 @@ import uuid
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
+from datetime import datetime, timedelta
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, NonNegativeInt, ValidationError
 
 from prosumer_daemon.domain.params import FlexParams
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR, iso_utc
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.bands import band, duration_steps
-from prosumer_daemon.flex.envelope import RESOLUTION, Envelope
+from prosumer_daemon.flex.envelope import Envelope
 from prosumer_daemon.flex.messages import (
     MAX_STEPS,
     ActivationState,
@@ -53,7 +54,10 @@ TOL_KW = 1e-6  # slack on band edges for powers rounded in JSON
 MARGIN_MEMORY = 20  # settled requests the learned energy margin looks back on
 MARGIN_MAX = 0.6
 SNAPSHOT_VERSION = 1
-FINISHED = ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED", "REVOKED")
+S = ActivationState
+ACTIVE = (S.SCHEDULED, S.STARTED)  # a commitment still to be delivered
+SETTLED = (S.SUCCEEDED, S.PARTIALLY_SUCCEEDED, S.ABORTED)  # ended by its delivery
+FINISHED = (*SETTLED, S.REVOKED)
 
 # verify(window_start, window_end, power_kw, tolerance_kw) -> None if the building can hold it,
 # else a human reason (LOCAL_CONSTRAINT)
@@ -68,7 +72,7 @@ class Commitment:
     tolerance_kw: float
     baseline_kw: np.ndarray  # committed per 15 min over window + rebound horizon
     envelope_id: uuid.UUID
-    state: str = "SCHEDULED"
+    state: ActivationState = S.SCHEDULED
     measured: dict[datetime, float] = field(default_factory=dict)
     reported: bool = False
     abort_reason: str = ""
@@ -140,7 +144,7 @@ class FlexService:
         steps = duration_steps(env.bands, i, power, tol_kw=TOL_KW)
         want = max(1, min(n_steps, len(env.bands.bands[i]) if i < env.n else 1))
         b = band(env.bands, i, want) if i < env.n and env.bands.bands[i] else None
-        out = {"start": env.t0_utc + i * RESOLUTION, "max_duration_steps": steps,
+        out = {"start": env.t0_utc + i * QUARTER_HOUR, "max_duration_steps": steps,
                "max_duration_h": steps * 0.25}
         if b is not None:
             out.update(band_steps=want, power_lo_kw=b[0], power_hi_kw=b[1])
@@ -172,7 +176,7 @@ class FlexService:
         if req.revision < newest:  # a replay of an older revision: what is in force is newer
             c = self.commitments.get(req.request_id)
             held = (f"; revision {c.request.revision} in force ({c.request.power_kw:g} kW)"
-                    if c is not None and c.state in ("SCHEDULED", "STARTED") else "")
+                    if c is not None and c.state in ACTIVE else "")
             return self._reply(req, now, "REJECTED", "SUPERSEDED",
                                f"revision {req.revision} is superseded by revision {newest}"
                                + held, store=False)
@@ -202,7 +206,7 @@ class FlexService:
         if i is None or j is None or j <= i:
             return self._reply(req, now, "REJECTED", "OUTSIDE_HORIZON",
                                f"the window must lie within {env.t0_utc.isoformat()} … "
-                               f"{(env.t0_utc + env.n * RESOLUTION).isoformat()}", env)
+                               f"{(env.t0_utc + env.n * QUARTER_HOUR).isoformat()}", env)
         lead = timedelta(minutes=self.flex.min_lead_time_min)
         if req.window_start < now + lead:
             return self._reply(req, now, "REJECTED", "LEAD_TIME_TOO_SHORT",
@@ -222,7 +226,7 @@ class FlexService:
                                f"{req.window_start.isoformat()}; {n_steps * 0.25:g} h asked", env,
                                self._feasible(env, i, n_steps, p))
         for c in self.commitments.values():
-            if (c.key != req.request_id and c.state in ("SCHEDULED", "STARTED")
+            if (c.key != req.request_id and c.state in ACTIVE
                     and req.window_start < c.end and c.start < req.window_end):
                 return self._reply(req, now, "REJECTED", "OVERLAPS_ACTIVE_REQUEST",
                                    f"overlaps request {c.key} ({c.start.isoformat()} … "
@@ -241,7 +245,7 @@ class FlexService:
                                                       ci_g_per_kwh=ci)
         resp = self._reply(req, now, "ACCEPTED", None,
                            f"accepted: hold {p:g} kW ± {tol:g} kW", env, committed=committed)
-        self._status(self.commitments[req.request_id], now, "SCHEDULED")
+        self._status(self.commitments[req.request_id], now, S.SCHEDULED)
         return resp
 
     def revoke(self, rev: FlexRequestRevocation, now: datetime
@@ -256,15 +260,15 @@ class FlexService:
             return self._reply(stub, now, "REJECTED", "UNKNOWN_REQUEST",
                                f"request {rev.request_id} cannot be revoked: the building has "
                                "no accepted request with this id", store=False)
-        if c.state not in ("SCHEDULED", "STARTED"):
-            code = "ALREADY_REVOKED" if c.state == "REVOKED" else "ALREADY_FINISHED"
+        if c.state not in ACTIVE:
+            code = "ALREADY_REVOKED" if c.state == S.REVOKED else "ALREADY_FINISHED"
             st = FlexActivationStatus(
                 sent_at=now, site_id=self.site_id, request_id=c.key, revision=c.request.revision,
                 status=c.state, status_time=now, reason_code=code,
                 reason=f"request {c.key} cannot be revoked: it is {c.state}")
             self.outbox.append(st)
             return st
-        return self._status(c, now, "REVOKED", rev.reason or "revoked by the DSO")
+        return self._status(c, now, S.REVOKED, rev.reason or "revoked by the DSO")
 
     def _envelope_for(self, req: FlexRequest) -> Envelope | None:
         if req.envelope_id is None:
@@ -288,34 +292,34 @@ class FlexService:
     def windows(self) -> list[tuple[datetime, datetime, float, str]]:
         """The windows the MPC must track: (start, end, power, request id)."""
         return [(c.start, c.end, c.request.power_kw, str(c.key))
-                for c in self.commitments.values() if c.state in ("SCHEDULED", "STARTED")]
+                for c in self.commitments.values() if c.state in ACTIVE]
 
     def abort(self, now: datetime, reason: str) -> None:
         """The building stopped tracking (e.g. it fell back to local control)."""
         for c in self.commitments.values():
-            if c.state == "STARTED":
-                self._status(c, now, "ABORTED", reason)
+            if c.state == S.STARTED:
+                self._status(c, now, S.ABORTED, reason)
 
     def record(self, start: datetime, p_flex_kw: float, now: datetime) -> None:
         """The measured aggregate power of the quarter hour starting at ``start``."""
         for c in self.commitments.values():
             rebound_end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
-            if c.start <= start < rebound_end and c.state != "REVOKED":
+            if c.start <= start < rebound_end and c.state != S.REVOKED:
                 c.measured[start] = float(p_flex_kw)
         self.tick(now)
 
     def tick(self, now: datetime) -> None:
         for c in self.commitments.values():
-            if c.state == "SCHEDULED" and now >= c.start:
-                self._status(c, now, "STARTED")
-            if c.state == "STARTED" and now >= c.end:
+            if c.state == S.SCHEDULED and now >= c.start:
+                self._status(c, now, S.STARTED)
+            if c.state == S.STARTED and now >= c.end:
                 inside = [abs(v - c.request.power_kw) <= c.tolerance_kw + TOL_KW
                           for t, v in c.measured.items() if c.start <= t < c.end]
-                state = ("SUCCEEDED" if inside and all(inside) else
-                         "PARTIALLY_SUCCEEDED" if any(inside) else "ABORTED")
-                self._status(c, now, state, "" if state != "ABORTED" else "no interval held")
+                state = (S.SUCCEEDED if inside and all(inside) else
+                         S.PARTIALLY_SUCCEEDED if any(inside) else S.ABORTED)
+                self._status(c, now, state, "" if state != S.ABORTED else "no interval held")
             end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
-            if (not c.reported and c.state in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")
+            if (not c.reported and c.state in SETTLED
                     and now >= end):
                 report = self.delivery_report(c, now)
                 self.outbox.append(report)
@@ -337,10 +341,10 @@ class FlexService:
 
     def delivery_report(self, c: Commitment, now: datetime) -> FlexDeliveryReport:
         p, tol = c.request.power_kw, c.tolerance_kw
-        n_win = int(round((c.end - c.start) / RESOLUTION))
+        n_win = int(round((c.end - c.start) / QUARTER_HOUR))
         intervals, rebound = [], []
         for k, base in enumerate(c.baseline_kw):
-            t = c.start + k * RESOLUTION
+            t = c.start + k * QUARTER_HOUR
             meas = c.measured.get(t)
             quality = "DIRECT_READ" if meas is not None else "MISSING"
             m = float(meas) if meas is not None else float(base)
@@ -364,7 +368,7 @@ class FlexService:
         }
         return FlexDeliveryReport(sent_at=now, site_id=self.site_id, request_id=c.key,
                                   revision=c.request.revision, envelope_id=c.envelope_id,
-                                  resolution=RESOLUTION, intervals=intervals,
+                                  resolution=QUARTER_HOUR, intervals=intervals,
                                   rebound_intervals=rebound, summary=summary)
 
     def drain(self) -> list:
@@ -389,7 +393,7 @@ class FlexService:
                 "baseline_kw": [float(v) for v in c.baseline_kw],
                 "envelope_id": str(c.envelope_id),
                 "state": str(c.state),
-                "measured": [[_iso(t), float(v)] for t, v in sorted(c.measured.items())],
+                "measured": [[iso_utc(t), float(v)] for t, v in sorted(c.measured.items())],
                 "reported": bool(c.reported),
                 "abort_reason": c.abort_reason,
                 "ci_g_per_kwh": (None if c.ci_g_per_kwh is None
@@ -457,19 +461,19 @@ class FlexService:
             if known is None or known[1].result != "ACCEPTED" or not _same(known[0], req):
                 raise InputError(f"{where}.request: no ACCEPTED answer to request "
                                  f"{req.request_id} revision {req.revision} in responses")
-            n_win = int(round((req.window_end - req.window_start) / RESOLUTION))
+            n_win = int(round((req.window_end - req.window_start) / QUARTER_HOUR))
             if len(entry.baseline_kw) < n_win:
                 raise InputError(f"{where}.baseline_kw: {len(entry.baseline_kw)} values do not "
                                  f"cover the window of {n_win} quarter hours")
             measured: dict[datetime, float] = {}
             for m, (t, v) in enumerate(entry.measured):
                 if t in measured:
-                    raise InputError(f"{where}.measured[{m}]: {_iso(t)} appears twice")
+                    raise InputError(f"{where}.measured[{m}]: {iso_utc(t)} appears twice")
                 measured[t] = float(v)
             commitments[req.request_id] = Commitment(
                 request=req, tolerance_kw=float(entry.tolerance_kw),
                 baseline_kw=np.array(entry.baseline_kw, dtype=float),
-                envelope_id=entry.envelope_id, state=entry.state.value, measured=measured,
+                envelope_id=entry.envelope_id, state=S(entry.state), measured=measured,
                 reported=entry.reported, abort_reason=entry.abort_reason,
                 ci_g_per_kwh=(None if entry.ci_g_per_kwh is None
                               else np.array(entry.ci_g_per_kwh, dtype=float)))
@@ -487,7 +491,7 @@ class FlexService:
         cutoff = now - timedelta(days=keep_days)
         rebound = timedelta(hours=self.flex.rebound_horizon_h)
         gone = [rid for rid, c in self.commitments.items()
-                if c.state in FINISHED and (c.reported or c.state == "REVOKED")
+                if c.state in FINISHED and (c.reported or c.state == S.REVOKED)
                 and c.end + rebound < cutoff]
         for rid in gone:
             del self.commitments[rid]
@@ -556,8 +560,6 @@ def _emission_delta_kg(rows: list[dict], ci: np.ndarray | None) -> float | None:
                  / 1000.0)
 
 
-def _iso(t: datetime) -> str:
-    return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
 def _off_grid(t: datetime) -> bool:
@@ -583,5 +585,5 @@ def _request_id_of(raw) -> uuid.UUID | None:
 def _stub(rid: uuid.UUID, site_id: str, now: datetime) -> FlexRequest:
     """A placeholder request to answer a malformed one (revision 1, empty window)."""
     return FlexRequest.model_construct(request_id=rid, revision=1, site_id=site_id,
-                                       window_start=now, window_end=now + RESOLUTION,
+                                       window_start=now, window_end=now + QUARTER_HOUR,
                                        power_kw=0.0, sent_at=now)

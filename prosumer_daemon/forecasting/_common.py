@@ -11,10 +11,11 @@ from datetime import datetime
 import numpy as np
 import pandas as pd
 
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.errors import InputError
 
-DT_BASE_MIN = 15
-STEP = pd.Timedelta(minutes=DT_BASE_MIN)
+STEP = pd.Timedelta(QUARTER_HOUR)  # the base step, as pandas needs it
+DT_BASE_MIN = int(QUARTER_HOUR.total_seconds() // 60)
 DT_BASE_H = DT_BASE_MIN / 60.0
 STEPS_PER_DAY = 96
 

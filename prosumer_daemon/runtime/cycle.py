@@ -60,6 +60,7 @@ import structlog
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
 from prosumer_daemon.domain.signals import Forecasts, PlantState
+from prosumer_daemon.domain.timegrid import iso_utc
 from prosumer_daemon.errors import DeviceTimeout, DeviceUnavailable
 from prosumer_daemon.ports import (
     AuditRecord,
@@ -183,7 +184,7 @@ class CycleResult:
         plan_doc = None
         if self.plan is not None:
             p = self.plan
-            plan_doc = {"controller": p.controller, "t0_utc": _iso(p.t0_utc), "steps": p.n,
+            plan_doc = {"controller": p.controller, "t0_utc": iso_utc(p.t0_utc), "steps": p.n,
                         "horizon_h": float(np.sum(p.dt_h)),
                         "import_kwh": float(np.sum(p.p_gtb_kw * p.dt_h)),
                         "export_kwh": float(-np.sum(p.p_btg_kw * p.dt_h)),
@@ -191,7 +192,7 @@ class CycleResult:
                         "soc_bat_end_pct": float(p.soc_bat_pct[-1])}
         fc = self.forecasts
         return {
-            "cycle_id": self.cycle_id, "t0_utc": _iso(self.t0_utc), "dry_run": self.dry_run,
+            "cycle_id": self.cycle_id, "t0_utc": iso_utc(self.t0_utc), "dry_run": self.dry_run,
             "fallback_level": self.level, "setpoint_source": self.source, "reason": self.reason,
             "inputs": {
                 "state": None if st is None else {
@@ -220,8 +221,6 @@ class CycleResult:
         }
 
 
-def _iso(t: datetime) -> str:
-    return t.astimezone(UTC).isoformat().replace("+00:00", "Z")
 
 
 def state_signals(site: SiteParams) -> list[str]:
@@ -386,7 +385,7 @@ class Cycle:
             self.last_plan = res.plan
         await timed("record", self._record, res)
         res.timings_s["total"] = time.perf_counter() - t_cycle
-        log.info("cycle", t0_utc=_iso(t0), fallback_level=res.level, source=res.source,
+        log.info("cycle", t0_utc=iso_utc(t0), fallback_level=res.level, source=res.source,
                  status=None if res.report is None else res.report.status,
                  degraded=sorted(res.degraded), dry_run=opt.dry_run,
                  writes_ok=res.writes_ok if not opt.dry_run else None,

@@ -28,7 +28,8 @@ from typing import Any
 
 import structlog
 
-SLOT = timedelta(minutes=15)
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
+
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 _log = structlog.get_logger("prosumer.scheduler")
 
@@ -38,7 +39,7 @@ def _check_aware(t: datetime) -> None:
         raise ValueError(f"need a timezone-aware datetime (UTC), got {t!r}")
 
 
-def current_slot(now: datetime, period: timedelta = SLOT) -> datetime:
+def current_slot(now: datetime, period: timedelta = QUARTER_HOUR) -> datetime:
     """The latest aligned boundary ≤ ``now`` (UTC; boundaries are multiples of ``period``
     since the epoch, i.e. :00/:15/:30/:45 for 15 min)."""
     _check_aware(now)
@@ -46,7 +47,7 @@ def current_slot(now: datetime, period: timedelta = SLOT) -> datetime:
     return _EPOCH + n * period
 
 
-def next_slot(now: datetime, period: timedelta = SLOT) -> datetime:
+def next_slot(now: datetime, period: timedelta = QUARTER_HOUR) -> datetime:
     """The first aligned boundary strictly after ``now`` (UTC)."""
     return current_slot(now, period) + period
 
@@ -163,7 +164,7 @@ class SimulatedTrigger:
     cycles run, setting ``clock`` to each slot first. Same ``serve``/``run`` as
     ``CycleScheduler``; cycles never overlap (each awaits the previous one)."""
 
-    def __init__(self, start: datetime, step: timedelta = SLOT,
+    def __init__(self, start: datetime, step: timedelta = QUARTER_HOUR,
                  clock: SimulatedClock | None = None, gate: CycleGate | None = None):
         _check_aware(start)
         self.start, self.step = start.astimezone(UTC), step
@@ -207,7 +208,7 @@ class CycleScheduler:
     ``grace_s`` is APScheduler's ``misfire_grace_time`` and the gate's grace.
     """
 
-    def __init__(self, period: timedelta = SLOT, grace_s: float = 180.0, clock=None,
+    def __init__(self, period: timedelta = QUARTER_HOUR, grace_s: float = 180.0, clock=None,
                  gate: CycleGate | None = None):
         secs = period.total_seconds()
         if secs <= 0 or 3600 % secs or secs != int(secs):

@@ -16,13 +16,12 @@ from __future__ import annotations
 
 import uuid
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import datetime
 
 import numpy as np
 
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.flex.bands import Bands, duration_steps
-
-QUARTER = timedelta(minutes=15)
 
 
 @dataclass(frozen=True)
@@ -42,7 +41,7 @@ def _request(site_id: str, env_id: str, start: datetime, steps: int, power: floa
     msg = {"type": "FlexRequest", "schema_version": "1.0", "sent_at": sent.isoformat(),
            "site_id": site_id, "request_id": str(uuid.uuid4()), "revision": 1,
            "envelope_id": env_id, "window_start": start.isoformat(),
-           "window_end": (start + steps * QUARTER).isoformat(), "power_kw": round(power, 3)}
+           "window_end": (start + steps * QUARTER_HOUR).isoformat(), "power_kw": round(power, 3)}
     if tolerance_kw is not None:
         msg["tolerance_kw"] = tolerance_kw
     return msg
@@ -55,17 +54,18 @@ def sample_request(env: dict, bands: Bands, rng: np.random.Generator, now: datet
     """One random request from a FlexEnvelope message ``env`` (as a dict) and its ``bands``."""
     t0 = datetime.fromisoformat(env["valid_from"].replace("Z", "+00:00"))
     n = len(env["steps"])
-    lead = max(lead_steps, int(np.ceil((now - t0) / QUARTER)) + lead_steps)
+    lead = max(lead_steps, int(np.ceil((now - t0) / QUARTER_HOUR)) + lead_steps)
     starts = [i for i in range(lead, n - 1) if bands.bands[i]
-              and not any(t0 + i * QUARTER < e and s < t0 + (i + 1) * QUARTER for s, e in busy)]
+              and not any(t0 + i * QUARTER_HOUR < e and s < t0 + (i + 1) * QUARTER_HOUR
+                          for s, e in busy)]
     if not starts:
         return None
     for _ in range(50):
         i = int(rng.choice(starts))
         k_max = min(len(bands.bands[i]), max_steps, n - i)
         k = int(rng.integers(1, k_max + 1))
-        start = t0 + i * QUARTER
-        if any(start < e and s < start + k * QUARTER for s, e in busy):
+        start = t0 + i * QUARTER_HOUR
+        if any(start < e and s < start + k * QUARTER_HOUR for s, e in busy):
             continue
         lo, hi = bands.bands[i][k - 1]
         if inside:
@@ -98,7 +98,7 @@ def sample_boundary(env: dict, bands: Bands, rng: np.random.Generator, now: date
     """One request on the boundary of the envelope (see the module docstring)."""
     t0 = datetime.fromisoformat(env["valid_from"].replace("Z", "+00:00"))
     n = len(env["steps"])
-    lead = max(lead_steps, int(np.ceil((now - t0) / QUARTER)) + lead_steps)
+    lead = max(lead_steps, int(np.ceil((now - t0) / QUARTER_HOUR)) + lead_steps)
     starts = [i for i in range(lead, n - 1) if bands.bands[i]]
     for _ in range(50):
         if not starts:
@@ -118,8 +118,8 @@ def sample_boundary(env: dict, bands: Bands, rng: np.random.Generator, now: date
             steps, expect = (f, "ACCEPTED") if kind == 0 else (f + 1, "OUTSIDE_ENVELOPE")
             if steps < 1 or i + steps > n:
                 continue
-        start = t0 + i * QUARTER
-        if any(start < e and s < start + steps * QUARTER for s, e in busy):
+        start = t0 + i * QUARTER_HOUR
+        if any(start < e and s < start + steps * QUARTER_HOUR for s, e in busy):
             continue
         return Planned(_request(env["site_id"], env["envelope_id"], start, steps, p, now,
                                 tolerance_kw), expect)

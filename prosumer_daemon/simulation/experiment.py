@@ -59,7 +59,6 @@ from prosumer_daemon.simulation.testbed import (
 )
 from prosumer_daemon.simulation.twin import DigitalTwin, TwinCommand, TwinParams
 
-STEP = QUARTER_HOUR
 CONTROLLERS = ("mpc", "baseline", "perfect")
 
 
@@ -170,7 +169,7 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
             await loop.slot(t0, cycle.run)
             if stage is not None:
                 dso.timings(stage.response_s)
-            t0 += STEP
+            t0 += QUARTER_HOUR
             if progress:
                 progress(1)
     finally:
@@ -206,7 +205,7 @@ def run_history(site: SiteParams, twin: DigitalTwin, scn: Scenario, inputs: pd.D
             row[f"t_room_c.{r}"] = meas.t_room_c[r]
             row[f"phi_sh_kw.{r}"] = rec.phi_sh_kw[r]
         rows.append(row)
-        t0 += STEP
+        t0 += QUARTER_HOUR
         if progress:
             progress(1)
     return pd.DataFrame(rows).set_index("t")
@@ -291,10 +290,10 @@ def prepare(scn: Scenario, site: SiteParams, twin_params: TwinParams,
     sessions = load_ev_sessions(scn.history_start_utc - timedelta(days=2),
                                 scn.end_utc + horizon + timedelta(days=1))
     twin = DigitalTwin(twin_params, scn.history_start_utc, inputs, sessions, seed=scn.seed)
-    index = pd.date_range(inputs.index[0], inputs.index[-1], freq=STEP)
+    index = pd.date_range(inputs.index[0], inputs.index[-1], freq=QUARTER_HOUR)
     hist = History(index)
     # the days before history_start are what the historian already holds (for persistence)
-    pre = inputs.loc[: scn.history_start_utc - STEP]
+    pre = inputs.loc[: scn.history_start_utc - QUARTER_HOUR]
     for col in ("p_fix_kw", "dhw_draw_l", "t_amb_c", "ghi_w_per_m2"):
         hist.data[col][: len(pre)] = pre[col].to_numpy(float)
     hist.data["p_pv_kw"][: len(pre)] = -twin.pv_available_kw(pre.index[0].to_pydatetime(),
@@ -319,8 +318,8 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
     for c in controllers:
         if c not in CONTROLLERS:
             raise ValueError(f"unknown controller {c!r} (choose from {', '.join(CONTROLLERS)})")
-    n_hist = int((scn.start_utc - scn.history_start_utc) / STEP)
-    n_run = int((scn.end_utc - scn.start_utc) / STEP)
+    n_hist = int((scn.start_utc - scn.history_start_utc) / QUARTER_HOUR)
+    n_run = int((scn.end_utc - scn.start_utc) / QUARTER_HOUR)
     done = [0]
 
     def tick(label: str, total: int):
@@ -350,7 +349,7 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
                if wants_flex and c != "baseline" else None)
         out = run(c, dso, c)
         df, deps = out.table, out.departures
-        k = kpis(df, rooms, STEP.total_seconds() / 3600, deps)
+        k = kpis(df, rooms, QUARTER_HOUR.total_seconds() / 3600, deps)
         flex = None
         if out.stage is not None:
             # the same controller without any request: what the requests cost and changed

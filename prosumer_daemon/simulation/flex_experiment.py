@@ -18,7 +18,7 @@ import pandas as pd
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.flex.bands import Bands, duration_steps
-from prosumer_daemon.flex.service import FlexService
+from prosumer_daemon.flex.service import SETTLED, FlexService
 from prosumer_daemon.ports import Incoming
 from prosumer_daemon.simulation.dso_emulator import sample_boundary, sample_request
 
@@ -293,7 +293,7 @@ def flex_summary(entries: list[dict]) -> dict:
     """Counts over the requests of a run: answers as the envelope predicted, accepted, and the
     share of accepted ones delivered within tolerance with comfort kept."""
     acc = [e for e in entries if e["decision"] == "ACCEPTED"]
-    done = [e for e in acc if e.get("state") in ("SUCCEEDED", "PARTIALLY_SUCCEEDED", "ABORTED")]
+    done = [e for e in acc if e.get("state") in SETTLED]
     good = [e for e in done if e.get("delivered_within_tolerance") and e.get("comfort_kept")]
     judged = [e for e in entries if e.get("as_expected") is not None]
     by_envelope = [e for e in entries if e["reason_code"] in ("OUTSIDE_ENVELOPE", "POWER_LIMIT")]

@@ -42,7 +42,6 @@ EV_CALENDAR_END_UTC = datetime(2022, 1, 2, 23, 0, tzinfo=UTC)
 """End of the simulated EV calendar (Monday 2022-01-03 00:00 Europe/Zurich); sessions that
 arrive before it may depart after it."""
 
-STEP = QUARTER_HOUR
 COLUMNS = ("ci_g_per_kwh", "t_amb_c", "ghi_w_per_m2", "p_fix_kw", "dhw_draw_l")
 DATA_PACKAGE = "prosumer_daemon.simulation"
 DATA_SUBDIR = ("data", "reference_2021")
@@ -90,15 +89,15 @@ def _parse_inputs(fh: IO[bytes] | IO[str]) -> pd.DataFrame:
     idx = _parse_utc(raw["start_utc"], what)
     if idx.has_duplicates:
         raise DataError(f"{what}: duplicate timestamps, e.g. {idx[idx.duplicated()][0]}")
-    bad = np.flatnonzero(np.diff(idx.to_numpy()) != np.timedelta64(STEP))
+    bad = np.flatnonzero(np.diff(idx.to_numpy()) != np.timedelta64(QUARTER_HOUR))
     if bad.size:
         raise DataError(
             f"{what}: index is not a regular 15-min grid at {idx[bad[0]]} "
             f"(next stamp {idx[bad[0] + 1]})"
         )
-    if idx[0] != DATA_START_UTC or idx[-1] + STEP != DATA_END_UTC:
+    if idx[0] != DATA_START_UTC or idx[-1] + QUARTER_HOUR != DATA_END_UTC:
         raise DataError(
-            f"{what}: covers {idx[0]} … {idx[-1] + STEP}, expected "
+            f"{what}: covers {idx[0]} … {idx[-1] + QUARTER_HOUR}, expected "
             f"{DATA_START_UTC} … {DATA_END_UTC}"
         )
     try:

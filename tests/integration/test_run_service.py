@@ -25,7 +25,8 @@ from adapters.historian_sql import load_mapping, make_engine, write_measurements
 from adapters.points import load_point_map
 from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
 from prosumer_daemon import app as root
-from prosumer_daemon.runtime.scheduler import SLOT, current_slot
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR as SLOT
+from prosumer_daemon.runtime.scheduler import current_slot
 from prosumer_daemon.simulation.reference_data import DATA_END_UTC, load_inputs
 
 REPO = Path(__file__).resolve().parents[2]

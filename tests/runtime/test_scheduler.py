@@ -10,8 +10,8 @@ from structlog.testing import capture_logs
 
 from prosumer_daemon.domain.bands import bands_at
 from prosumer_daemon.domain.params import BandRule, BandSchedule
+from prosumer_daemon.domain.timegrid import QUARTER_HOUR as SLOT
 from prosumer_daemon.runtime.scheduler import (
-    SLOT,
     CycleGate,
     CycleScheduler,
     SimulatedClock,
