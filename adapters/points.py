@@ -16,7 +16,9 @@ nothing else. Layout (see ``config/points/*.example.yaml``)::
   (big: high word first; little: low word first); bytes within a register are big-endian.
 * Secrets never sit in the map: the password comes from an environment variable or a file.
 
-Errors: one ``ConfigError`` listing every problem as ``<yaml.path> (line N): message (got value)``.
+Errors: read and reported by the shared loader ``prosumer_daemon.yamlconfig``: one
+``ConfigError`` listing every problem as ``<yaml.path> (line N): message (got value)``; keys
+written twice are refused.
 Public API: ``PointMap``, ``Point``, ``PointCheck``, ``load_point_map``, ``parse_point_map``,
 ``REGISTERS``.
 """
@@ -24,15 +26,14 @@ Public API: ``PointMap``, ``Point``, ``PointCheck``, ``load_point_map``, ``parse
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BeforeValidator, Field, model_validator
 
-from prosumer_daemon.errors import ConfigError
-from prosumer_daemon.yamlconfig import compose_and_load, config_error, located, short_repr
+from prosumer_daemon.yamlconfig import StrictModel, YamlDocument, read_yaml, validate
 
 _ALIASES = {"float32": "REAL", "float64": "LREAL", "int16": "INT", "uint16": "UINT",
             "int32": "DINT", "uint32": "UDINT", "bool": "BOOL"}
@@ -56,11 +57,7 @@ def _finite(value: float | None) -> float | None:
     return value
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class Point(_Model):
+class Point(StrictModel):
     """One logical point. Exactly one of ``node`` (OPC UA) or ``address`` (Modbus) is set."""
 
     type: Annotated[DataType, BeforeValidator(_type_name)]
@@ -105,7 +102,7 @@ class Point(_Model):
         return self.type not in ("REAL", "LREAL")
 
 
-class Security(_Model):
+class Security(StrictModel):
     """OPC UA security. Paths to PEM/DER files; the password only from the env or a file."""
 
     policy: Literal["None", "Basic256Sha256"] = "None"
@@ -136,7 +133,7 @@ class Security(_Model):
         return self
 
 
-class Device(_Model):
+class Device(StrictModel):
     """The connection. OPC UA: ``endpoint``, ``namespace_uri``; Modbus: ``host``, ``port``,
     ``unit_id``. Timeouts in seconds; ``retries`` applies to Modbus requests."""
 
@@ -164,7 +161,7 @@ class Device(_Model):
         return self
 
 
-class PointMap(_Model):
+class PointMap(StrictModel):
     """A device and its points; ``source`` is the file it came from (for messages)."""
 
     device: Device
@@ -255,42 +252,23 @@ def refusal(name: str, point: Point | None, value: Any) -> str:
     return ""
 
 
-# --- loading with YAML paths and line numbers -------------------------------------------------
+# --- loading (the shared loader: YAML paths, line numbers, duplicate keys) ---------------------
 
 
-def _raise(source: str, err: ValidationError, root: yaml.Node | None) -> None:
-    problems = []
-    for e in err.errors():
-        loc = tuple(x for x in e["loc"] if not (isinstance(x, str) and x.startswith("function-")))
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        msg = msg.removeprefix("Value error, ")
-        got = "" if e["type"] == "missing" else f" (got {short_repr(e.get('input'), ellipsis='')})"
-        problems.append((located(loc, root, merges=False), msg + got))
-    raise config_error(source, "point map", problems, exact_count=False) from err
+def _validate(doc: YamlDocument) -> PointMap:
+    if isinstance(doc.data, dict):  # the map remembers its file (for messages)
+        doc = replace(doc, data={**doc.data, "source": doc.source})
+    return validate(doc, PointMap, "point map")
 
 
 def parse_point_map(data: Any, source: str = "<dict>", root: yaml.Node | None = None) -> PointMap:
     """Validate an already-loaded mapping; ``ConfigError`` lists every problem."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: a point map must be a mapping", [(source, "not a mapping")])
-    try:
-        return PointMap.model_validate({**data, "source": source})
-    except ValidationError as err:
-        _raise(source, err, root)
-        raise  # unreachable
+    return _validate(YamlDocument(source, data, root))
 
 
 def load_point_map(path: str | Path) -> PointMap:
     """Read and validate a point-map YAML file."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-        root, data = compose_and_load(text, yaml.SafeLoader)
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{source}: YAML syntax error: {err}", [(source, str(err))]) from err
-    return parse_point_map(data, source, root)
+    return _validate(read_yaml(path))
 
 
 def split_refused(pmap: PointMap, values, encode):

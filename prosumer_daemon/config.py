@@ -4,7 +4,8 @@ This module reads the site YAML file (and nothing else) and turns it into the fr
 ``prosumer_daemon.domain.params``; the core never sees the YAML or these pydantic models. The
 schema is documented field by field in ``config/site.example.yaml``.
 
-Every problem is reported at once in one ``ConfigError``, each as
+The file is read and reported by the shared loader ``prosumer_daemon.yamlconfig`` (as every YAML
+file of the project): every problem at once in one ``ConfigError``, each as
 ``<yaml.path[2].field> (line N): <message> (got <value>)``; ``ConfigError.problems`` holds the
 pairs ``("<path> (line N)", "<message> (got <value>)")``. Checking happens in two passes: pydantic
 checks every field (types, ranges, "HH:MM" times, band lo ≤ hi, soc_min < departure SOC, …); when
@@ -17,23 +18,18 @@ Public API: ``load_site_config``, ``parse_site_config``, ``check_config_main``.
 from __future__ import annotations
 
 import sys
-import typing
-from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     AfterValidator,
     AllowInfNan,
-    BaseModel,
     BeforeValidator,
     ConfigDict,
     Field,
     Strict,
-    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
@@ -58,18 +54,16 @@ from prosumer_daemon.domain.params import (
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.yamlconfig import (
     Loc,
+    Problem,
+    StrictModel,
+    YamlDocument,
     check_timezone,
-    compose_and_load,
-    config_error,
-    duplicate_keys,
-    located,
+    document,
     parse_clock,
     parse_local_datetime,
-    pydantic_message,
-    raw_at,
+    read_yaml,
     require,
-    short_repr,
-    syntax_error,
+    validate,
 )
 from prosumer_daemon.yamlconfig import (
     yaml_path as yaml_path,  # re-exported: part of this module's API
@@ -130,13 +124,7 @@ BinarySteps = Annotated[int | None, BeforeValidator(_binary_steps)]
 # Schema
 
 
-class _Strict(BaseModel):
-    """Base of every schema model: unknown keys are errors, instances are immutable."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class WeeklyRuleConfig(_Strict):
+class WeeklyRuleConfig(StrictModel):
     days: list[Weekday] = Field(min_length=1)
     start: Clock = Field(alias="from")
     end: Clock = Field(alias="to")
@@ -154,7 +142,7 @@ class WeeklyRuleConfig(_Strict):
         return end
 
 
-class ExceptionConfig(_Strict):
+class ExceptionConfig(StrictModel):
     start: LocalDateTime = Field(alias="from")
     end: LocalDateTime = Field(alias="to")
     band: Band
@@ -168,7 +156,7 @@ class ExceptionConfig(_Strict):
         return end
 
 
-class BandScheduleConfig(_Strict):
+class BandScheduleConfig(StrictModel):
     default: Band
     weekly: list[WeeklyRuleConfig] = []
     exceptions: list[ExceptionConfig] = []
@@ -176,7 +164,7 @@ class BandScheduleConfig(_Strict):
     plan_margin_hi_k: NonNegative = 0.0
 
 
-class RoomModelConfig(_Strict):
+class RoomModelConfig(StrictModel):
     a: StableA
     b_k_per_kw: Positive
     e_amb: NonNegative
@@ -184,26 +172,26 @@ class RoomModelConfig(_Strict):
     c_k: Num = 0.0
 
 
-class RoomConfig(_Strict):
+class RoomConfig(StrictModel):
     # coerce_numbers_to_str: `name: 272` (a YAML number) is the room "272"
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+    model_config = ConfigDict(coerce_numbers_to_str=True)
     name: str = Field(min_length=1)
     model: RoomModelConfig
     phi_max_kw: Positive | None = None
     comfort: BandScheduleConfig
 
 
-class SiteInfoConfig(_Strict):
+class SiteInfoConfig(StrictModel):
     name: str = Field(min_length=1)
     timezone: Annotated[str, AfterValidator(check_timezone)] = "Europe/Zurich"
 
 
-class SpaceHeatingConfig(_Strict):
+class SpaceHeatingConfig(StrictModel):
     cop: Positive
     p_max_kw: Positive
 
 
-class DhwModelConfig(_Strict):
+class DhwModelConfig(StrictModel):
     a: StableA
     b_k_per_kw: Positive
     e_k_per_l: NonPositive
@@ -211,14 +199,14 @@ class DhwModelConfig(_Strict):
     c_k: Num = 0.0
 
 
-class DhwConfig(_Strict):
+class DhwConfig(StrictModel):
     model: DhwModelConfig
     cop: Positive
     p_max_kw: Positive
     band: BandScheduleConfig
 
 
-class BatteryConfig(_Strict):
+class BatteryConfig(StrictModel):
     capacity_kwh: Positive
     p_ch_max_kw: Positive
     p_ds_max_kw: Positive
@@ -245,7 +233,7 @@ class EvConfig(BatteryConfig):
         return departure
 
 
-class PvConfig(_Strict):
+class PvConfig(StrictModel):
     beta0_kw: Num
     beta1_kw_per_w_m2: Annotated[
         Num, require(lambda v: v <= 0, "must be ≤ 0 (PV output is negative)")
@@ -254,11 +242,11 @@ class PvConfig(_Strict):
     curtailment: Annotated[bool, Strict()] = False
 
 
-class GridConfig(_Strict):
+class GridConfig(StrictModel):
     big_m_kw: Positive
 
 
-class WeightsConfig(_Strict):
+class WeightsConfig(StrictModel):
     w1: NonNegative
     w2: NonNegative
     w3: NonNegative
@@ -267,7 +255,7 @@ class WeightsConfig(_Strict):
     huber_delta_k: Positive
 
 
-class StepsConfig(_Strict):
+class StepsConfig(StrictModel):
     count: AtLeastOne
     minutes: AtLeastOne
 
@@ -279,7 +267,7 @@ DEFAULT_STEPS = (
 )
 
 
-class HorizonConfig(_Strict):
+class HorizonConfig(StrictModel):
     steps: list[StepsConfig] | None = Field(default=None, min_length=1)
     uniform: StepsConfig | None = None
 
@@ -294,14 +282,14 @@ class HorizonConfig(_Strict):
         return list(self.steps) if self.steps is not None else [self.uniform]
 
 
-class BinariesConfig(_Strict):
+class BinariesConfig(StrictModel):
     dhw: BinarySteps = 4
     battery: BinarySteps = 4
     ev: BinarySteps = 4
     grid: BinarySteps = 4
 
 
-class SolverConfig(_Strict):
+class SolverConfig(StrictModel):
     mode: Literal["milp", "relaxed"] = "milp"
     time_limit_s: Positive = 10.0
     mip_rel_gap: Annotated[Num, require(lambda v: 0 <= v < 1, "must be in [0, 1)")] = 0.01
@@ -311,7 +299,7 @@ class SolverConfig(_Strict):
     binaries: BinariesConfig = BinariesConfig()
 
 
-class FlexConfig(_Strict):
+class FlexConfig(StrictModel):
     rho_h: Positive = 6.0
     reward_g_per_kwh: Positive = 1.0
     min_lead_time_min: Annotated[Num, require(lambda v: 0 <= v <= 1440, "must be in [0, 1440]")
@@ -331,7 +319,7 @@ class FlexConfig(_Strict):
                                                "must be in [0, 10] kW")] = 1.5
 
 
-class SiteConfig(_Strict):
+class SiteConfig(StrictModel):
     site: SiteInfoConfig
     model_dt_min: Annotated[
         Count,
@@ -533,70 +521,25 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
 
 
 # ---------------------------------------------------------------------------------------------
-# Error reporting: YAML path, line and offending value
-
-
-@dataclass(frozen=True)
-class _Problem:
-    loc: Loc
-    message: str
-    value: Any = None
-    has_value: bool = True
-
-
-def _from_pydantic(err: dict) -> _Problem:
-    loc, missing = tuple(err["loc"]), err["type"] == "missing"
-    return _Problem(loc, pydantic_message(err, SiteConfig), err.get("input"), not missing)
-
-
-def _raise(source: str, problems: list[_Problem], root: yaml.Node | None) -> typing.NoReturn:
-    entries = [
-        (located(p.loc, root), p.message + (f" (got {short_repr(p.value)})" if p.has_value else ""))
-        for p in problems
-    ]
-    raise config_error(source, "site configuration", entries)
-
-
-def _parse(data: Any, source: str, root: yaml.Node | None) -> SiteParams:
-    problems = [_Problem(loc, msg, has_value=False) for loc, msg in duplicate_keys(root)]
-    if data is None:
-        raise ConfigError(f"{source}: the configuration is empty", [(source, "empty")])
-    try:
-        cfg = SiteConfig.model_validate(data)
-    except ValidationError as err:
-        problems += [_from_pydantic(e) for e in err.errors()]
-        _raise(source, problems, root)
-    for loc, msg, value in _cross_checks(cfg):
-        found, raw = raw_at(data, loc)  # the value as written, else the checked one
-        problems.append(_Problem(loc, msg, raw if found else value))
-    if problems:
-        _raise(source, problems, root)
-    return to_site_params(cfg)
-
-
-# ---------------------------------------------------------------------------------------------
 # Public API
+
+
+def _parse(doc: YamlDocument) -> SiteParams:
+    def checks(cfg: SiteConfig) -> list[Problem]:
+        # the value as written, else the checked one
+        return [doc.at(loc, msg, value) for loc, msg, value in _cross_checks(cfg)]
+
+    return to_site_params(validate(doc, SiteConfig, "site configuration", checks=checks))
 
 
 def parse_site_config(data: dict, source: str = "<dict>") -> SiteParams:
     """Validate an already-loaded mapping (same rules as the file; no line numbers)."""
-    return _parse(data, source, None)
+    return _parse(document(data, source))
 
 
 def load_site_config(path: str | Path) -> SiteParams:
     """Read, validate and convert the site YAML file; ``ConfigError`` lists every problem."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"{source}: file not found", [(source, "file not found")]) from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
-    try:
-        root, data = compose_and_load(text)
-    except yaml.YAMLError as err:
-        raise syntax_error(source, err, column=True) from err
-    return _parse(data, source, root)
+    return _parse(read_yaml(path))
 
 
 def check_config_main(path: str | Path) -> int:

@@ -1,6 +1,6 @@
-"""Shared test set-up: make ``tests/factories.py`` importable as ``factories``."""
+"""Shared test set-up: pytest rewrites the assertions of the shared helpers in ``tests.support``
+(as it does in test modules), so a failed check there reports its values too."""
 
-import sys
-from pathlib import Path
+import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
+pytest.register_assert_rewrite("tests.support")

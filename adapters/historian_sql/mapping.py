@@ -21,9 +21,10 @@ nothing else. Layout (see ``config/historian.example.yaml``)::
 * No secrets: a URL with a password anywhere in the file is rejected (the password goes into
   ``$PROSUMER_HISTORIAN_PASSWORD`` or the file named by ``$PROSUMER_HISTORIAN_CREDENTIALS``).
 
-Errors: one ``ConfigError`` listing every problem as ``<yaml.path>: message (got value)``, with
-passwords redacted. Public API: ``HistorianMapping``, ``SignalConfig``, ``TableConfig``,
-``load_mapping``, ``parse_mapping``, ``parse_duration``.
+Errors: read and reported by the shared loader ``prosumer_daemon.yamlconfig``: one
+``ConfigError`` listing every problem as ``<yaml.path> (line N): message (got value)``, with
+passwords redacted; keys written twice are refused. Public API: ``HistorianMapping``,
+``SignalConfig``, ``TableConfig``, ``load_mapping``, ``parse_mapping``, ``parse_duration``.
 """
 
 from __future__ import annotations
@@ -34,20 +35,24 @@ from datetime import timedelta
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-import yaml
 from pydantic import (
     AllowInfNan,
-    BaseModel,
     BeforeValidator,
     ConfigDict,
     Field,
-    ValidationError,
     model_validator,
 )
 
 from adapters.historian_sql.connection import has_password, redact
-from prosumer_daemon.errors import ConfigError
-from prosumer_daemon.yamlconfig import config_error, yaml_path
+from prosumer_daemon.yamlconfig import (
+    Loc,
+    Problem,
+    StrictModel,
+    YamlDocument,
+    document,
+    read_yaml,
+    validate,
+)
 
 _UNITS = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*(s|sec|min|m|h|d)?\s*$")
 _SECONDS = {None: 1, "s": 1, "sec": 1, "min": 60, "m": 60, "h": 3600, "d": 86400}
@@ -95,11 +100,7 @@ def canonical_unit(signal: str) -> tuple[str, dict[str, tuple[float, float]]] | 
     return None
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
-
-
-class ConnectionConfig(_Model):
+class ConnectionConfig(StrictModel):
     """Where the database is; the URL here (if any) must not carry a password."""
 
     url: str | None = None
@@ -119,9 +120,10 @@ class AuditConfig(ConnectionConfig):
     retention_days: Annotated[Num, Field(gt=0)] | None = None
 
 
-class TableConfig(_Model):
+class TableConfig(StrictModel):
     """One historian table, long (time, tag, value) or wide (time, one column per signal)."""
 
+    model_config = ConfigDict(populate_by_name=True)  # db_schema= as well as YAML's schema:
     name: Ident
     db_schema: Ident | None = Field(None, alias="schema")
     layout: Literal["long", "wide"]
@@ -134,7 +136,7 @@ class TableConfig(_Model):
     max_rows: Annotated[int, Field(ge=1, le=1_000_000)] = 5000
 
 
-class FlatlineConfig(_Model):
+class FlatlineConfig(StrictModel):
     """Flat-lined: the same value (within ``tolerance``) for ``samples`` samples or ``duration``."""
 
     samples: Annotated[int, Field(ge=2, le=10_000)] | None = None
@@ -148,7 +150,7 @@ class FlatlineConfig(_Model):
         return self
 
 
-class SignalConfig(_Model):
+class SignalConfig(StrictModel):
     """Where one logical signal lives and how it is checked (limits in canonical units)."""
 
     table: str
@@ -180,7 +182,7 @@ class SignalConfig(_Model):
         return self.scale * ua, self.offset * ua + ub
 
 
-class HistorianMapping(_Model):
+class HistorianMapping(StrictModel):
     """The whole mapping file; ``signals`` keys are the controller's logical signal names."""
 
     version: Literal[1] = 1
@@ -204,42 +206,42 @@ class HistorianMapping(_Model):
         return out
 
 
-def cross_problems(mapping: HistorianMapping) -> list[tuple[str, str]]:
+def cross_problems(mapping: HistorianMapping) -> list[Problem]:
     """Checks that span sections: tables exist, tag vs column by layout, units by name."""
     problems = []
     for name, sig in mapping.signals.items():
-        where = f"signals.{name}"
+        where = ("signals", name)
         table = mapping.tables.get(sig.table)
         if table is None:
-            problems.append((f"{where}.table", f"unknown table (got {sig.table!r}); "
-                             f"defined: {', '.join(mapping.tables) or 'none'}"))
+            problems.append(Problem((*where, "table"), "unknown table; defined: "
+                                    f"{', '.join(mapping.tables) or 'none'}", sig.table))
             continue
         if table.layout == "long" and (sig.tag is None or sig.column is not None):
-            problems.append((where, f"table {sig.table!r} is long: give tag, not column"))
+            problems.append(Problem(where, f"table {sig.table!r} is long: give tag, not column"))
         if table.layout == "wide" and (sig.column is None or sig.tag is not None):
-            problems.append((where, f"table {sig.table!r} is wide: give column, not tag"))
+            problems.append(Problem(where, f"table {sig.table!r} is wide: give column, not tag"))
         if table.layout == "wide" and sig.column == table.time_column:
-            problems.append((f"{where}.column", f"is the time column (got {sig.column!r})"))
+            problems.append(Problem((*where, "column"), "is the time column", sig.column))
         if table.layout == "long" and table.tag_type == "integer" and sig.tag is not None \
                 and not isinstance(sig.tag, int):
-            problems.append((f"{where}.tag", f"table {sig.table!r} has integer tags "
-                             f"(got {sig.tag!r})"))
+            problems.append(Problem((*where, "tag"), f"table {sig.table!r} has integer tags",
+                                    sig.tag))
         if sig.unit is not None:
             spec = canonical_unit(name)
             if spec is None:
-                problems.append((f"{where}.unit", "the signal name implies no canonical unit; "
-                                 f"use scale/offset instead (got {sig.unit!r})"))
+                problems.append(Problem((*where, "unit"), "the signal name implies no canonical "
+                                        "unit; use scale/offset instead", sig.unit))
             elif sig.unit not in spec[1]:
-                problems.append((f"{where}.unit", f"unknown unit for {spec[0]}; allowed: "
-                                 f"{', '.join(spec[1])} (got {sig.unit!r})"))
+                problems.append(Problem((*where, "unit"), f"unknown unit for {spec[0]}; "
+                                        f"allowed: {', '.join(spec[1])}", sig.unit))
     return problems
 
 
 # --- loading ---------------------------------------------------------------------------------
 
 
-def _secret_urls(data: Any, loc: tuple = ()) -> list[tuple[str, str]]:
-    """Every string in ``data`` that holds a URL with a password, as (path, message)."""
+def _secret_urls(data: Any, loc: Loc = ()) -> list[Problem]:
+    """Every string in ``data`` that holds a URL with a password (shown redacted)."""
     found = []
     if isinstance(data, dict):
         for key, value in data.items():
@@ -248,44 +250,22 @@ def _secret_urls(data: Any, loc: tuple = ()) -> list[tuple[str, str]]:
         for i, value in enumerate(data):
             found += _secret_urls(value, (*loc, i))
     elif isinstance(data, str) and has_password(data):
-        found.append((yaml_path(loc), "contains a URL with a password; put the password in "
-                      "$PROSUMER_HISTORIAN_PASSWORD or a credentials file, never in YAML "
-                      f"(got {redact(data)!r})"))
+        found.append(Problem(loc, "contains a URL with a password; put the password in "
+                             "$PROSUMER_HISTORIAN_PASSWORD or a credentials file, never in YAML",
+                             data))
     return found
+
+
+def _validate(doc: YamlDocument) -> HistorianMapping:
+    return validate(doc, HistorianMapping, "historian mapping",
+                    problems=_secret_urls(doc.data), checks=cross_problems)
 
 
 def parse_mapping(data: Any, source: str = "<dict>") -> HistorianMapping:
     """Validate a loaded mapping; ``ConfigError`` lists every problem with its YAML path."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: the historian mapping must be a mapping",
-                          [(source, "not a mapping")])
-    problems = _secret_urls(data)
-    mapping = None
-    try:
-        mapping = HistorianMapping.model_validate(data)
-    except ValidationError as err:
-        for e in err.errors():
-            msg = e["msg"].removeprefix("Value error, ")
-            if e["type"] == "extra_forbidden":
-                msg = "unknown key"
-            if e["type"] != "missing":
-                msg += f" (got {redact(repr(e.get('input')))[:80]})"
-            problems.append((yaml_path(tuple(e["loc"])), msg))
-    if mapping is not None:
-        problems += cross_problems(mapping)
-    if problems:
-        raise config_error(source, "historian mapping", problems)
-    return mapping
+    return _validate(document(data, source, redact=redact))
 
 
 def load_mapping(path: str | Path) -> HistorianMapping:
-    """Read and validate the historian mapping YAML file."""
-    source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"{source}: file not found", [(source, "file not found")]) from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise ConfigError(f"{source}: cannot read: {redact(str(err))}",
-                          [(source, redact(str(err)))]) from None
-    return parse_mapping(data, source)
+    """Read and validate the historian mapping YAML file (problems with their line numbers)."""
+    return _validate(read_yaml(path, redact=redact))

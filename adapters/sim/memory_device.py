@@ -3,7 +3,8 @@
 The PLC's memory for the points of one point map: a write checks every point as the real
 adapters do (``points.refusal``: unknown, read-only, type, range) and stores what the wire would
 carry (integers scaled and rounded, REAL as float32), each point on its own (no rollback), then
-reads back; ``values`` is what the PLC program sees. No network: ``simulate`` runs thousands of
+reads back (connecting on demand, as the real adapters do); ``values`` is what the PLC program
+sees. No network: ``simulate`` runs thousands of
 cycles through it; ``demo`` uses the simulated OPC UA / Modbus servers instead.
 """
 
@@ -15,7 +16,6 @@ import numpy as np
 
 from adapters.points import PointMap, from_raw, refusal, to_raw
 from prosumer_daemon.domain.params import SiteParams
-from prosumer_daemon.errors import DeviceUnavailable
 from prosumer_daemon.ports import PointStatus, WriteResult
 
 
@@ -38,36 +38,41 @@ class MemoryDevice:
 
     def _stored(self, name: str, value):
         p = self.map.points[name]
+        if p.type == "BOOL":
+            return bool(value)
         raw = to_raw(p, value)
         if p.type == "REAL":
             raw = float(np.float32(raw))
         v = from_raw(p, raw)
         return int(v) if p.is_integer and p.scale == 1 and p.offset == 0 else v
 
+    def _initial(self, name: str):
+        p = self.map.points[name]
+        return False if p.type == "BOOL" else self._stored(name, 0.0 if not p.is_integer else 0)
+
     async def read(self, points: Sequence[str]) -> dict[str, PointStatus]:
-        if not self._connected:
-            raise DeviceUnavailable(f"{self.name}: not connected", self.name)
+        self._connected = True  # as the real adapters: connect on demand
         out = {}
         for n in points:
             if n not in self.map.points:
                 out[n] = PointStatus(n, False, error=f"{n}: unknown point")
             else:
-                out[n] = PointStatus(n, True, self.values.get(n, 0))
+                out[n] = PointStatus(n, True, self.values.get(n, self._initial(n)))
         return out
 
     async def write(self, values: Mapping[str, float | bool | int]) -> WriteResult:
-        if not self._connected:
-            raise DeviceUnavailable(f"{self.name}: not connected", self.name)
+        self._connected = True
         statuses = []
         for n, v in values.items():
             why = refusal(n, self.map.points.get(n), v)
             if why:
-                statuses.append(PointStatus(n, False, v, why))
+                statuses.append(PointStatus(n, False, None, why))
                 continue
             self.values[n] = self._stored(n, v)
             statuses.append(PointStatus(n, True, self.values[n]))
-        return WriteResult(tuple(statuses), verified=all(s.ok for s in statuses))
-
+        # as the real adapters: verified when every point written read back equal (a refused
+        # point was not written); nothing written, nothing verified
+        return WriteResult(tuple(statuses), verified=any(s.ok for s in statuses))
 
 def testbed_maps(site: SiteParams, plc_example: PointMap, inverter_example: PointMap
                  ) -> tuple[PointMap, PointMap]:

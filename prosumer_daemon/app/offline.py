@@ -31,17 +31,12 @@ def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict
     """Fit room/tank models from a history table with a user mapping; returns the YAML document
     (site-config ``model`` blocks plus each fit's k-step RMSE)."""
     import pandas as pd
-    import yaml
 
-    from prosumer_daemon.errors import ConfigError, DataError
-    from prosumer_daemon.identification.mapping import parse_mapping, roles
+    from prosumer_daemon.errors import DataError
+    from prosumer_daemon.identification.mapping import load_mapping, roles
     from prosumer_daemon.identification.thermal import identify_room, identify_tank
 
-    try:
-        raw = yaml.safe_load(Path(mapping_yaml).read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{mapping_yaml}: {err}") from err
-    m = parse_mapping(raw, str(mapping_yaml))
+    m = load_mapping(mapping_yaml)
     try:
         df = pd.read_csv(history_csv, sep=m.separator, comment="#")
     except (OSError, ValueError) as err:

@@ -32,7 +32,7 @@ from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
 
 # a request may add at most this much planned comfort deficit over the horizon (K·h), compared with
 # the plan without it: per room, and for the tank
-MAX_ROOM_EXTRA_KH = 0.25
+MAX_ROOM_EXTRA_KH = 0.05  # half of what the experiment counts as comfort lost (0.1 K·h)
 MAX_TANK_EXTRA_KH = 0.5
 HARD_TOL_KW = 0.01  # "the request as a hard constraint" in the under-promise check
 ENVELOPE_TIMES_KEEP = 10_000  # FlexAgent.envelope_s: the last envelope timings (≈ 100 days)

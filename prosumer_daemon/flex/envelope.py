@@ -21,7 +21,7 @@ from prosumer_daemon.domain.signals import Forecasts
 from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.flex.bands import Bands, compute_bands, grid_form, interpolate_cumulative
 from prosumer_daemon.flex.messages import FlexEnvelope
-from prosumer_daemon.optimization.envelope import EnergyBounds
+from prosumer_daemon.optimization.envelope import SolvedBounds
 
 POWER_LEVEL_STEP_KW = 1.0
 
@@ -73,7 +73,7 @@ def quarter_hour_limits(site: SiteParams, fc: Forecasts, n: int) -> tuple[np.nda
     return p_min, p_max
 
 
-def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: EnergyBounds,
+def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBounds,
                    fc: Forecasts, sequence: int, *, accepted: tuple[uuid.UUID, ...] = (),
                    now_utc: datetime | None = None,
                    energy_margin_rel: float | None = None) -> Envelope:

@@ -1,36 +1,45 @@
 """Which history column is which signal, for ``prosumer-daemon identify`` (pydantic boundary).
 
 A mapping file (YAML) names the time column, optional per-column scale factors, and for each room
-(and optionally the tank) the column of every model role. Parsing only; reading files is the
-composition root's job.
+(and optionally the tank) the column of every model role. ``load_mapping`` reads it through the
+shared loader ``prosumer_daemon.yamlconfig`` (unknown and duplicate keys refused, every problem as
+``<yaml.path> (line N): <message> (got <value>)``); ``parse_mapping`` checks an already-loaded
+mapping by the same rules (without line numbers).
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pathlib import Path
 
-from prosumer_daemon.errors import ConfigError
+from pydantic import BaseModel, Field
+
+from prosumer_daemon.yamlconfig import (
+    Problem,
+    StrictModel,
+    YamlDocument,
+    document,
+    read_yaml,
+    validate,
+)
+
+SUBJECT = "identification mapping"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class RoomColumns(_Strict):
+class RoomColumns(StrictModel):
     t_room_c: str
     phi_sh_kw: str = Field(description="thermal power kW, or a heating signal (b is then per unit)")
     t_amb_c: str
     ghi_w_per_m2: str | None = None
 
 
-class TankColumns(_Strict):
+class TankColumns(StrictModel):
     t_dhw_c: str
     phi_dhw_kw: str
     draw_l: str | None = None
     t_amb_c: str | None = None
 
 
-class IdentifyMapping(_Strict):
+class IdentifyMapping(StrictModel):
     time_column: str = "t"
     separator: str = ","
     step_min: int = Field(15, gt=0)
@@ -41,17 +50,24 @@ class IdentifyMapping(_Strict):
     tank: TankColumns | None = None
 
 
-def parse_mapping(data: object, source: str = "<mapping>") -> IdentifyMapping:
-    try:
-        m = IdentifyMapping.model_validate(data)
-    except ValidationError as err:
-        problems = [(".".join(str(p) for p in e["loc"]), f"{e['msg']} (got {e.get('input')!r})")
-                    for e in err.errors()]
-        raise ConfigError(f"{source}: " + "; ".join(f"{p}: {m}" for p, m in problems),
-                          problems) from err
+def _something_to_identify(m: IdentifyMapping) -> list[Problem]:
     if not m.rooms and m.tank is None:
-        raise ConfigError(f"{source}: nothing to identify: give 'rooms' and/or 'tank'")
-    return m
+        return [Problem((), "nothing to identify: give 'rooms' and/or 'tank'")]
+    return []
+
+
+def _validate(doc: YamlDocument) -> IdentifyMapping:
+    return validate(doc, IdentifyMapping, SUBJECT, checks=_something_to_identify)
+
+
+def parse_mapping(data: object, source: str = "<mapping>") -> IdentifyMapping:
+    """Validate an already-loaded mapping; ``ConfigError`` lists every problem."""
+    return _validate(document(data, source))
+
+
+def load_mapping(path: str | Path) -> IdentifyMapping:
+    """Read and validate the mapping YAML file; ``ConfigError`` lists every problem (with lines)."""
+    return _validate(read_yaml(path))
 
 
 def roles(columns: BaseModel) -> dict[str, str]:

@@ -36,7 +36,7 @@ CLAMP_TOL_KWH = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
-class EnergyBounds:
+class SolvedBounds:
     """Cumulative energies at the N+1 boundaries of the MPC grid (first 0) and per-step limits."""
 
     boundary_h: np.ndarray
@@ -107,7 +107,7 @@ class EnvelopeProblems:
     def is_dpp(self) -> bool:
         return self.up.is_dcp(dpp=True) and self.down.is_dcp(dpp=True)
 
-    def bounds(self, x: OcpInputs, plan: Plan) -> EnergyBounds:
+    def bounds(self, x: OcpInputs, plan: Plan) -> SolvedBounds:
         """E↑/E↓ for the cycle's inputs ``x`` around the MPC's ``plan`` (same grid)."""
         if plan.n != self.grid.n:
             raise ValueError(f"plan has {plan.n} steps, the envelope grid {self.grid.n}")
@@ -135,7 +135,7 @@ class EnvelopeProblems:
         p_max = (s.space_heating.p_max_kw + s.dhw.p_max_kw + s.battery.p_ch_max_kw
                  + ev.p_ch_max_kw * x.ev_avail)
         p_min = -s.battery.p_ds_max_kw - ev.p_ds_max_kw * x.ev_avail + x.p_pv_hat_kw
-        return EnergyBounds(
+        return SolvedBounds(
             boundary_h=self.grid.boundary_h, upper_kwh=upper, lower_kwh=lower,
             baseline_cum_kwh=base, p_up_kw=p_up, p_down_kw=p_down, p_min_kw=p_min,
             p_max_kw=p_max, clamped_upper=up_bad, clamped_lower=lo_bad,

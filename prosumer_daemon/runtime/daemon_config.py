@@ -1,6 +1,8 @@
 """The daemon's own configuration file (``run``/``once --config FILE``): where everything is.
 
-YAML (pydantic, unknown keys rejected); relative paths are resolved against the file's folder::
+YAML, read and reported by the shared loader ``prosumer_daemon.yamlconfig`` (unknown and duplicate
+keys refused, every problem as ``<yaml.path> (line N): <message> (got <value>)``); relative paths
+are resolved against the file's folder::
 
     site: site.yaml                        # the site model (config/site.example.yaml)
     historian: historian.yaml              # historian mapping (config/historian.example.yaml)
@@ -40,17 +42,14 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import Field
 
-from prosumer_daemon.errors import ConfigError
+from prosumer_daemon.yamlconfig import StrictModel, load
 
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+SUBJECT = "daemon configuration"
 
 
-class DsoHttpConfig(_Strict):
+class DsoHttpConfig(StrictModel):
     """The DSO HTTP API of ``run`` (``adapters/dso/http_api.py``)."""
 
     listen: str = Field("127.0.0.1", min_length=1)
@@ -62,7 +61,7 @@ class DsoHttpConfig(_Strict):
     docs: bool = False
 
 
-class _Model(_Strict):
+class _Model(StrictModel):
     site: str
     historian: str
     points: list[str] = Field(min_length=1)
@@ -97,19 +96,9 @@ class DaemonConfig:
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
+    """Read and validate the daemon YAML file; ``ConfigError`` lists every problem."""
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: {err}", [(str(path), str(err))]) from err
-    try:
-        m = _Model.model_validate(raw)
-    except ValidationError as err:
-        problems = [(".".join(str(x) for x in e["loc"]) or "(top level)",
-                     "unknown key" if e["type"] == "extra_forbidden" else e["msg"])
-                    for e in err.errors()]
-        raise ConfigError(f"{path}: " + "; ".join(f"{w}: {m}" for w, m in problems),
-                          problems) from err
+    doc, m = load(path, _Model, SUBJECT)
     base = path.resolve().parent
 
     def p(x: str | None) -> Path | None:
@@ -119,10 +108,9 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
     if http is not None:
         tokens = os.path.expandvars(http.site_tokens_file)
         if "$" in tokens:
-            raise ConfigError(f"{path}: dso_http.site_tokens_file: {http.site_tokens_file!r} "
-                              "names an environment variable that is not set (under systemd, "
-                              "CREDENTIALS_DIRECTORY comes with LoadCredential=)",
-                              [("dso_http.site_tokens_file", "unset variable")])
+            raise doc.error(SUBJECT, [doc.at(
+                ("dso_http", "site_tokens_file"), "names an environment variable that is not set "
+                "(under systemd, CREDENTIALS_DIRECTORY comes with LoadCredential=)")])
         http = http.model_copy(update={"site_tokens_file": str(p(tokens))})
     return DaemonConfig(path, p(m.site), p(m.historian), tuple(p(x) for x in m.points),
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,

@@ -3,7 +3,9 @@ forecast errors. Parsing and path resolution only; the experiment itself is in `
 
 Shipped scenarios live in ``simulation/scenarios/<name>.yaml`` and are found by name; a path to a
 user's own file works too. Relative config paths are resolved against the scenario file's folder,
-then against the working directory.
+then against the working directory. The file is read and reported by the shared loader
+``prosumer_daemon.yamlconfig`` (unknown and duplicate keys refused, every problem as
+``<yaml.path> (line N): <message> (got <value>)``).
 """
 
 from __future__ import annotations
@@ -13,20 +15,17 @@ from datetime import date, datetime, time, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, field_validator
 
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.forecasting.builder import ForecastSettings
+from prosumer_daemon.yamlconfig import StrictModel, load
 
 SHIPPED = Path(__file__).parent / "scenarios"
+SUBJECT = "scenario"
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class ForecastSettingsModel(_Strict):
+class ForecastSettingsModel(StrictModel):
     weather_sigma_t_c_per_sqrt_h: float = Field(0.4, ge=0)
     weather_sigma_ghi_rel_per_sqrt_h: float = Field(0.08, ge=0)
     weather_issue_every_h: float = Field(12.0, gt=0)
@@ -35,7 +34,7 @@ class ForecastSettingsModel(_Strict):
     load_tau_h: float = Field(1.5, gt=0)
 
 
-class ScenarioModel(_Strict):
+class ScenarioModel(StrictModel):
     name: str
     description: str = ""
     timezone: str = "Europe/Zurich"
@@ -81,15 +80,16 @@ def _local_midnight_utc(d: date, tz: str) -> datetime:
     return datetime.combine(d, time(0), tzinfo=ZoneInfo(tz)).astimezone(ZoneInfo("UTC"))
 
 
-def _resolve(p: str, base: Path) -> Path:
+def _resolve(p: str, base: Path) -> Path | None:
+    """An absolute path as it is, a relative one next to the scenario or in the working directory
+    (None: in neither)."""
     cand = Path(p)
     if cand.is_absolute():
         return cand
     for root in (base, Path.cwd()):
         if (root / cand).exists():
             return (root / cand).resolve()
-    raise ConfigError(f"scenario: file {p!r} not found next to the scenario ({base}) or in the "
-                      f"working directory ({Path.cwd()})")
+    return None
 
 
 def load_scenario(name_or_path: str, *, start: date | None = None, days: int | None = None,
@@ -101,26 +101,24 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
         if not path.exists():
             names = sorted(p.stem for p in SHIPPED.glob("*.yaml"))
             raise ConfigError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(names)}")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as err:
-        raise ConfigError(f"{path}: {err}") from err
-    try:
-        m = ScenarioModel.model_validate(raw)
-    except ValidationError as err:
-        lines = [f"{'.'.join(str(x) for x in e['loc'])}: {e['msg']} (got {e.get('input')!r})"
-                 for e in err.errors()]
-        raise ConfigError(f"{path}: " + "; ".join(lines)) from err
+    doc, m = load(path, ScenarioModel, SUBJECT)
     d0 = start or m.start
     n_days = days or m.days
+    problems = []
     if m.history_start >= d0:
-        raise ConfigError(f"{path}: history_start {m.history_start} must be before start {d0}")
+        problems.append(doc.at(("history_start",), f"must be before start ({d0})"))
+    files = {key: _resolve(getattr(m, key), path.parent) for key in ("site", "twin")}
+    where = f"next to the scenario ({path.parent}) or in the working directory ({Path.cwd()})"
+    problems += [doc.at((key,), f"file not found {where}")
+                 for key, found in files.items() if found is None]
+    if problems:
+        raise doc.error(SUBJECT, problems)
     start_utc = _local_midnight_utc(d0, m.timezone)
     return Scenario(
         name=m.name, description=m.description, timezone=m.timezone, start_utc=start_utc,
         end_utc=_local_midnight_utc(d0 + timedelta(days=n_days), m.timezone),
         history_start_utc=_local_midnight_utc(m.history_start, m.timezone),
-        site_path=_resolve(m.site, path.parent), twin_path=_resolve(m.twin, path.parent),
+        site_path=files["site"], twin_path=files["twin"],
         seed=m.seed if seed is None else seed,
         forecasts=ForecastSettings(**m.forecasts.model_dump()), identify=m.identify,
     )

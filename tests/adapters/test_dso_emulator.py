@@ -3,14 +3,13 @@ envelope are accepted, outside ones rejected with the reason the envelope predic
 
 from datetime import timedelta
 
-from factories import FLEX_T0 as T0
-from factories import make_envelope
-
 from adapters.dso.files import FileChannel
 from prosumer_daemon.domain.params import FlexParams
 from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.flex.service import FlexService
 from prosumer_daemon.simulation.dso_folder import FileDso
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope
 
 
 def test_emulated_dso_round_trip(tmp_path):

@@ -8,13 +8,13 @@ import uuid
 from datetime import timedelta
 
 import pytest
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req, revocation
 
 from adapters.dso import files as files_mod
 from adapters.dso.files import FileChannel
 from prosumer_daemon.flex.pump import publish_envelope, pump
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req, revocation
 
 
 @pytest.fixture

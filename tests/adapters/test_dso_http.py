@@ -9,15 +9,15 @@ from datetime import timedelta
 
 import httpx
 import pytest
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req
 from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, load_tokens
 from adapters.dso.http_api import HttpChannel, create_app, serve, stop
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.flex.pump import publish_envelope, pump
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req
 
 GOOD = "good-token-0123456789abcdef"
 EXPIRED = "old-token-0123456789abcdef"

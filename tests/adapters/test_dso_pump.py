@@ -1,13 +1,12 @@
-"""The pump between a channel and the FlexService (helpers: ``tests/factories.py``)."""
+"""The pump between a channel and the FlexService (helpers: ``tests/support/factories.py``)."""
 
 import uuid
 from datetime import timedelta
 
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req
-
 from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.ports import Incoming
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req
 
 
 class ListChannel:

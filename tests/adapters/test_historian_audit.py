@@ -9,15 +9,15 @@ from datetime import UTC, datetime, timedelta
 from enum import Enum
 
 import pytest
-import sql_fixtures
 import sqlalchemy as sa
-from sql_fixtures import NOW, STEP
 
 from adapters.historian_sql import SqlAuditStore, StorageError, make_engine
 from adapters.historian_sql.audit import to_json
 from prosumer_daemon.ports import AuditRecord
+from tests.support import sql as sql_fixtures
+from tests.support.sql import NOW, STEP
 
-# fixtures shared with the other SQL adapter tests (no shared conftest: see sql_fixtures)
+# fixtures shared with the other SQL adapter tests (no shared conftest: see tests.support.sql)
 db_engine = sql_fixtures.db_engine
 
 

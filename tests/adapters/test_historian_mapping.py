@@ -7,16 +7,16 @@ from datetime import timedelta
 from pathlib import Path
 
 import pytest
-import sql_fixtures
 import sqlalchemy as sa
-from sql_fixtures import NOW, mapping_dict
 
 from adapters.historian_sql import SqlAuditStore, SqlHistorian, StorageError, make_engine
 from adapters.historian_sql.connection import resolve_url, storage_error
 from adapters.historian_sql.mapping import load_mapping, parse_duration, parse_mapping
 from prosumer_daemon.errors import ConfigError
+from tests.support import sql as sql_fixtures
+from tests.support.sql import NOW, mapping_dict
 
-# fixtures shared with the other SQL adapter tests (no shared conftest: see sql_fixtures)
+# fixtures shared with the other SQL adapter tests (tests.support.sql)
 mapping = sql_fixtures.mapping
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -67,7 +67,8 @@ def test_every_problem_is_reported_with_path_and_value():
         parse_mapping(data)
     where = dict(info.value.problems)
     assert where["signals.p_pv_kw.unit"] == "unknown unit for kW; allowed: kW, W, MW (got 'hp')"
-    assert where["signals.ghi_w_per_m2.table"].startswith("unknown table (got 'nowhere')")
+    assert where["signals.ghi_w_per_m2.table"] == (
+        "unknown table; defined: meas, weather (got 'nowhere')")
 
 
 def test_layout_needs_tag_or_column():

@@ -9,7 +9,6 @@ from datetime import UTC, datetime, timedelta, timezone
 
 import pytest
 import sqlalchemy as sa
-from sql_fixtures import NOW, mapping_dict
 from sqlalchemy.dialects import mssql
 from sqlalchemy.schema import CreateTable
 
@@ -18,6 +17,7 @@ from adapters.historian_sql.connection import make_engine
 from adapters.historian_sql.historian import history_query, latest_query
 from adapters.historian_sql.mapping import parse_mapping
 from adapters.historian_sql.schema import build_tables
+from tests.support.sql import NOW, mapping_dict
 
 
 def _dialect(version=(16, 0)):

@@ -8,13 +8,13 @@ import math
 from datetime import UTC, datetime, timedelta, timezone
 
 import pytest
-import sql_fixtures
 import sqlalchemy as sa
-from sql_fixtures import NOW, STEP, mapping_dict, steps
 
 from adapters.historian_sql import SqlHistorian, StorageError, parse_mapping, write_measurements
+from tests.support import sql as sql_fixtures
+from tests.support.sql import NOW, STEP, mapping_dict, steps
 
-# fixtures shared with the other SQL adapter tests (no shared conftest: see sql_fixtures)
+# fixtures shared with the other SQL adapter tests (no shared conftest: see tests.support.sql)
 db_engine = sql_fixtures.db_engine
 mapping = sql_fixtures.mapping
 time_type = sql_fixtures.time_type

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import copy
 import inspect
-import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from zoneinfo import ZoneInfo
@@ -351,7 +350,7 @@ def test_yaml_syntax_error_names_file_and_line(tmp_path):
 def test_empty_or_non_mapping_file(tmp_path):
     with pytest.raises(ConfigError, match="empty"):
         load_site_config(write(tmp_path, "# nothing\n"))
-    with pytest.raises(ConfigError, match="valid dictionary"):
+    with pytest.raises(ConfigError, match=r"\(top level\) \(line 1\): must be a mapping"):
         load_site_config(write(tmp_path, "- a\n- b\n"))
 
 
@@ -486,7 +485,8 @@ def test_naive_instants_are_rejected(site):
         bands_at(site.rooms[0].band, pd.date_range("2021-11-01", periods=3, freq="h"), TZ)
 
 
-def test_bands_at_is_fast(site):
+def test_bands_at_many_rules_and_an_exception(site):
+    """(Its speed is measured by ``benchmarks/bench_comfort_bands.py``.)"""
     schedule = BandSchedule(
         22.0,
         23.0,
@@ -494,12 +494,8 @@ def test_bands_at_is_fast(site):
         (BandException("2021-12-24T00:00:00", "2021-12-27T00:00:00", 20.0, 24.0),),
     )
     times = list(pd.date_range(utc(2021, 10, 30, 22), periods=100, freq="15min").to_pydatetime())
-    best = float("inf")
-    for _ in range(20):
-        start = time.perf_counter()
-        bands_at(schedule, times, TZ)
-        best = min(best, time.perf_counter() - start)
-    assert best < 5e-3
+    lo, hi = bands_at(schedule, times, TZ)
+    assert len(lo) == len(hi) == 100 and all(a <= b for a, b in zip(lo, hi, strict=True))
 
 
 def reference_band(schedule: BandSchedule, t: datetime, tz: str) -> tuple[float, float]:

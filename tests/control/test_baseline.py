@@ -8,7 +8,6 @@ from datetime import UTC, datetime, timedelta
 
 import numpy as np
 import pytest
-from factories import T0, forecasts, site, state
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +16,7 @@ from prosumer_daemon.domain.params import BandSchedule
 from prosumer_daemon.domain.signals import PlantState
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.models.assets import storage_coefficients
+from tests.support.factories import T0, forecasts, site, state
 
 LO = 21.0  # room lower bound at T0
 TOL = 1e-9

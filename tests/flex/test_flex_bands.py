@@ -1,6 +1,5 @@
-"""Band math of the flexibility envelope against a brute-force walk (DESIGN §5)."""
-
-import time
+"""Band math of the flexibility envelope against a brute-force walk (DESIGN §5). Its speed is
+measured by benchmarks/bench_flex_bands.py, never by a timed test."""
 
 import numpy as np
 import pytest
@@ -195,22 +194,17 @@ def test_clamp_reports_where_a_bound_crossed_the_baseline():
     assert clamp_to_baseline(up2, low2, base)[2:] == (False, [])
 
 
-def test_96_steps_are_fast():
+def test_96_steps_give_a_band_per_start_and_duration():
     rng = np.random.default_rng(1)
     n = 96
     dt = np.full(n, 0.25)
     base = cumulative_kwh(rng.uniform(0, 3, n), dt)
     up = base + np.concatenate([[0.0], np.cumsum(rng.uniform(0, 2, n))])
     low = base - np.concatenate([[0.0], np.cumsum(rng.uniform(0, 1, n))])
-    args = (up, low, base, np.full(n, -5.0), np.full(n, 11.0), dt)
-    best = np.inf
-    for _ in range(5):
-        t0 = time.perf_counter()
-        bands = compute_bands(*args)
-        grid_form(bands, np.arange(-6.0, 11.0))
-        best = min(best, time.perf_counter() - t0)
+    bands = compute_bands(up, low, base, np.full(n, -5.0), np.full(n, 11.0), dt)
+    grid = grid_form(bands, np.arange(-6.0, 11.0))
     assert sum(len(r) for r in bands.bands) == n * (n + 1) // 2
-    assert best < 0.05, f"bands + grid took {best * 1e3:.1f} ms"
+    assert grid.shape == (n, 17) and grid.min() >= 0 and grid.max() <= n
 
 
 def test_envelope_keeps_the_margins_back_and_never_passes_the_baseline():

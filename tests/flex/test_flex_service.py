@@ -4,14 +4,14 @@ import uuid
 from datetime import timedelta
 
 import pytest
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req, revocation
 
 from prosumer_daemon.domain.params import FlexParams
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.messages import FlexRequest
 from prosumer_daemon.flex.service import FlexService
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req, revocation
 
 
 @pytest.fixture

@@ -8,14 +8,14 @@ from datetime import timedelta
 
 import numpy as np
 import pytest
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req, revocation
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.service import FlexService
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req, revocation
 
 Q = timedelta(minutes=15)
 HOURLY = [make_envelope(t0=T0 + timedelta(hours=h)) for h in range(11)]  # property test, shared

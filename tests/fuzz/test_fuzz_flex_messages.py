@@ -4,7 +4,7 @@ clear error (``InputError``; a file in ``rejected/`` with a reason; HTTP 4xx wit
 nothing else is raised (no 500), and after any stream of bad messages the accepted request and
 the published envelope are unchanged.
 
-Inputs: mutations (``fuzz_mutations``) of a valid FlexRequest, FlexRequestRevocation and
+Inputs: mutations (``tests.support.mutations``) of a valid FlexRequest, FlexRequestRevocation and
 FlexEnvelope, serialised with NaN/Infinity literals allowed, broken JSON text, random bytes.
 """
 
@@ -15,11 +15,7 @@ import tempfile
 import uuid
 from pathlib import Path
 
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req, revocation
 from fastapi.testclient import TestClient
-from fuzz_mutations import broken_text, mutated
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -29,6 +25,10 @@ from adapters.dso.http_api import HttpChannel, create_app
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.flex.messages import FlexActivationStatus, FlexRequestResponse, parse_message
 from prosumer_daemon.flex.pump import publish_envelope, pump
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req, revocation
+from tests.support.mutations import broken_text, mutated
 
 FUZZ = settings(max_examples=100, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

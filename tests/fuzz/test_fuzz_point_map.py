@@ -10,12 +10,12 @@ import tempfile
 from pathlib import Path
 
 import yaml
-from fuzz_mutations import broken_text, mutated
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from adapters.points import from_raw, load_point_map, parse_point_map, to_raw
 from prosumer_daemon.errors import ConfigError
+from tests.support.mutations import broken_text, mutated
 
 ROOT = Path(__file__).resolve().parents[2]
 FILES = sorted((ROOT / "config/points").glob("*.example.yaml"))

@@ -2,8 +2,8 @@
 either loads or raises ``ConfigError`` with at least one located problem — never anything else.
 
 Mutations: deleted keys, changed types, extreme numbers, NaN/inf as floats and as strings, random
-unicode, unknown keys (``fuzz_mutations``), and broken YAML text (characters deleted/inserted,
-truncation, swapped lines, tags such as ``!!python/object``).
+unicode, unknown keys (``tests.support.mutations``), and broken YAML text (characters
+deleted/inserted, truncation, swapped lines, tags such as ``!!python/object``).
 """
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ import tempfile
 from pathlib import Path
 
 import yaml
-from fuzz_mutations import broken_text, mutated
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from prosumer_daemon.config import load_site_config, parse_site_config
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.errors import ConfigError
+from tests.support.mutations import broken_text, mutated
 
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLE = ROOT / "config/site.example.yaml"

@@ -24,6 +24,7 @@ def soak(tmp_path_factory):
     return m, payloads
 
 
+@pytest.mark.slow
 def test_chaos_soak_meets_goals(soak):
     m, payloads = soak
     assert m["cycles"] == 40
@@ -47,6 +48,7 @@ def test_chaos_soak_meets_goals(soak):
     assert isinstance(m["memory_growth_mb"], float)
 
 
+@pytest.mark.slow
 def test_chaos_each_fault_class_has_its_effect(soak):
     """Each class leaves its trace in the audit payloads (what the daemon did about it)."""
     m, payloads = soak

@@ -30,6 +30,7 @@ def short_run(tmp_path_factory):
     return scn, site, exp
 
 
+@pytest.mark.slow
 def test_closed_loop_runs_and_keeps_physics(short_run):
     scn, site, exp = short_run
     for name, run in exp.runs.items():
@@ -48,6 +49,7 @@ def test_closed_loop_runs_and_keeps_physics(short_run):
     assert exp.runs["baseline"].kpis["fallbacks"] == {"baseline": 96}
 
 
+@pytest.mark.slow
 def test_controller_models_are_identified_not_copied(short_run):
     scn, site, exp = short_run
     ident = exp.identification

@@ -7,7 +7,11 @@ import asyncio
 import json
 import sqlite3
 
+import pytest
+
 from prosumer_daemon import app as root
+
+pytestmark = pytest.mark.slow  # the demo daemon against the real simulated servers
 
 KPI_KEYS = {"emission_kg", "avg_footprint_g_per_kwh", "import_kwh", "export_kwh", "pv_kwh",
             "consumed_kwh", "comfort_kh", "overheat_kh", "dhw_violation_kh", "dhw_below_kh",

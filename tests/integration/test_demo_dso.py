@@ -15,6 +15,8 @@ from prosumer_daemon import app as root
 from prosumer_daemon.simulation.dso_emulator import Planned
 from prosumer_daemon.simulation.dso_folder import FileDso
 
+pytestmark = pytest.mark.slow  # the demo daemon, restarted twice, against the simulated servers
+
 STEPS = 4  # a one-hour window
 LEAD = timedelta(hours=2)
 

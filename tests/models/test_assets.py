@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from factories import site
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -18,6 +17,7 @@ from prosumer_daemon.models.assets import (
     storage_coefficients,
     tank_step,
 )
+from tests.support.factories import site
 
 
 def test_room_step_hand_numbers():

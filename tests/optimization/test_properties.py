@@ -4,14 +4,14 @@ from datetime import datetime, timedelta
 
 import numpy as np
 import pytest
-from factories import UTC, forecasts, site
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_ocp import check_balance_and_limits
 
 from prosumer_daemon.domain.signals import PlantState
 from prosumer_daemon.optimization.mpc import MpcController
 from prosumer_daemon.optimization.penalties import PwlSpec, huber_np
+from tests.support.factories import UTC, forecasts, site
+from tests.support.plans import check_balance_and_limits
 
 CTL = {}
 

@@ -4,10 +4,8 @@ from datetime import datetime, timedelta
 
 import numpy as np
 import pytest
-from factories import UTC, forecasts, site, state
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_ocp import check_balance_and_limits, evening_forecasts
 
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import SolveError
@@ -19,6 +17,8 @@ from prosumer_daemon.optimization.mpc import (
     refine_grid,
     tracking_steps,
 )
+from tests.support.factories import UTC, forecasts, site, state
+from tests.support.plans import check_balance_and_limits, evening_forecasts
 
 T0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
 

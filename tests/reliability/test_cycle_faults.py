@@ -1,11 +1,10 @@
-"""The real Cycle (fakes from tests/runtime/test_cycle.py for the other ports) under faults:
+"""The real Cycle (fakes from tests/support/fakes.py for the other ports) under faults:
 a device behind a blackholed proxy, historian down / slow, solver time-out / failure, audit store
 disk-full / read-only."""
 
 from __future__ import annotations
 
 import asyncio
-import sys
 import threading
 import time
 from dataclasses import replace
@@ -13,18 +12,18 @@ from datetime import timedelta
 
 import pytest
 import sqlalchemy as sa
-from reliability_kit import ROOT, behind_proxy
 from structlog.testing import capture_logs
 
 from adapters.historian_sql import SqlAuditStore, SqlHistorian, load_mapping, write_measurements
 from prosumer_daemon.errors import SolverFailed, SolverTimeout, StorageError
 from prosumer_daemon.runtime.cycle import DeviceRoute
+from tests.support import ROOT
+from tests.support import cycle as cycle_kit
+from tests.support.cycle import STEP, T0, make
+from tests.support.cycle import run as run_cycle
+from tests.support.sims import behind_proxy
 
-sys.path.insert(0, str(ROOT / "tests/runtime"))
-import test_cycle as tc  # noqa: E402
-
-site = tc.site  # the fixture, reused
-STEP, T0, make, run_cycle = tc.STEP, tc.T0, tc.make, tc.run
+site = cycle_kit.site  # the module-scoped fixture, reused
 
 
 def _events(logs, name):
@@ -50,6 +49,7 @@ async def _blackholed(site):
     return first, down, up, down_logs, up_logs, plc_writes_while_down
 
 
+@pytest.mark.slow
 @pytest.mark.asyncio
 async def test_blackholed_device_cycle_never_crashes_and_recovers(site):
     first, down, up, _, _, _ = await _blackholed(site)
@@ -60,6 +60,7 @@ async def test_blackholed_device_cycle_never_crashes_and_recovers(site):
     assert [r.level for r in up] == ["mpc", "mpc"] and all(r.writes_ok for r in up)
 
 
+@pytest.mark.slow
 @pytest.mark.asyncio
 async def test_blackholed_device_releases_once_and_recovers_once(site):
     _, down, up, down_logs, up_logs, plc_writes = await _blackholed(site)

@@ -8,10 +8,12 @@ import asyncio
 import time
 
 import pytest
-from reliability_kit import behind_proxy, sim_value
 
 from adapters.errors import DeviceTimeout, DeviceUnavailable
 from adapters.sim.fault_proxy import FaultProxy
+from tests.support.sims import behind_proxy, sim_value
+
+pytestmark = pytest.mark.slow  # real servers behind a FaultProxy: each test waits out timeouts
 
 PROTOCOLS = pytest.mark.parametrize("protocol", ["modbus", "opcua"])
 SLACK_S = 0.75  # scheduling slack on top of the adapters' own budget

@@ -1,5 +1,5 @@
 """SIGKILL in the middle of a cycle's write phase, then a restart on the same audit DB
-(tests/reliability/killable_loop.py runs the real Cycle, SqlAuditStore and sim devices)."""
+(tests/support/killable_loop.py runs the real Cycle, SqlAuditStore and sim devices)."""
 
 from __future__ import annotations
 
@@ -14,14 +14,17 @@ from pathlib import Path
 import pytest
 import sqlalchemy as sa
 
-HERE = Path(__file__).resolve().parent
-LOOP = HERE / "killable_loop.py"
+from tests.support import ROOT
+
+pytestmark = pytest.mark.slow  # two daemon-like processes with the real sim servers
+
+LOOP = ["-m", "tests.support.killable_loop"]  # run with cwd=ROOT, where ``-m`` finds it
 
 
 def _start(db, indices, slow):
-    return subprocess.Popen([sys.executable, str(LOOP), str(db), indices, str(slow)],
+    return subprocess.Popen([sys.executable, *LOOP, str(db), indices, str(slow)],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-                            cwd=HERE.parents[1])
+                            cwd=ROOT)
 
 
 def _rows(db):
@@ -53,8 +56,8 @@ def killed_and_restarted(tmp_path_factory):
     before = _rows(db)
     assert Path(f"{db}.journal.json").exists()  # the note the killed batch left
     # restart: the last completed cycle runs again (idempotent append), then time moves on
-    out = subprocess.run([sys.executable, str(LOOP), str(db), "2,4,5", "-1"], timeout=40,
-                         capture_output=True, text=True, cwd=HERE.parents[1])
+    out = subprocess.run([sys.executable, *LOOP, str(db), "2,4,5", "-1"], timeout=40,
+                         capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr[-2000:]
     return completed, killed, before, _rows(db), Path(f"{db}.journal.json")
 

@@ -4,23 +4,19 @@ a killed process left is recorded by the next process, a failing journal never s
 from __future__ import annotations
 
 import json
-import sys
 from datetime import UTC, datetime
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from reliability_kit import ROOT
 from structlog.testing import capture_logs
 
 from adapters.journal import FileWriteJournal
 from prosumer_daemon.errors import StorageError
+from tests.support import cycle as cycle_kit
+from tests.support.cycle import STEP, T0, make, run
 
-sys.path.insert(0, str(ROOT / "tests/runtime"))
-import test_cycle as tc  # noqa: E402
-
-site = tc.site  # the fixture, reused
-STEP, T0, make, run = tc.STEP, tc.T0, tc.make, tc.run
+site = cycle_kit.site  # the module-scoped fixture, reused
 
 
 def _events(logs, name):

@@ -1,127 +1,22 @@
-"""The cycle over in-memory fakes of its ports: phases, degraded signals, device failure →
-fallback → recovery (each logged once), solve deadline, dry run."""
+"""The cycle over in-memory fakes of its ports (``tests.support.fakes``): phases, degraded
+signals, device failure → fallback → recovery (each logged once), solve deadline, dry run."""
 
 from __future__ import annotations
 
 import asyncio
 import time
 from dataclasses import replace
-from datetime import UTC, datetime, timedelta
-from pathlib import Path
+from datetime import timedelta
 
 import pytest
 from structlog.testing import capture_logs
 
-from prosumer_daemon.config import load_site_config
-from prosumer_daemon.control.baseline import RuleBasedController
-from prosumer_daemon.errors import DeviceUnavailable, SolverFailed
-from prosumer_daemon.ports import AuditRecord, PointStatus, Sample, WriteResult
-from prosumer_daemon.runtime.cycle import PHASES, Cycle, CycleOptions, DeviceRoute, predicted_at
-from prosumer_daemon.runtime.guard import Guard, limits_from_site
-from prosumer_daemon.simulation.scenario import reference_forecasts
+from prosumer_daemon.runtime.cycle import PHASES, DeviceRoute, predicted_at
+from tests.support import cycle as cycle_kit
+from tests.support.cycle import STEP, T0, make, run
+from tests.support.fakes import FakeDevice
 
-ROOT = Path(__file__).resolve().parents[2]
-T0 = datetime(2021, 11, 15, 12, 0, tzinfo=UTC)
-STEP = timedelta(minutes=15)
-
-
-@pytest.fixture(scope="module")
-def site():
-    return load_site_config(ROOT / "config/site.example.yaml")
-
-
-class FakeHistorian:
-    def __init__(self, site):
-        self.values = {f"t_room_c.{r}": 22.0 for r in site.room_names}
-        self.values.update(t_dhw_c=52.0, soc_bat_pct=40.0, soc_ev_pct=60.0, ev_connected=1.0)
-        self.problems: dict[str, str] = {}
-
-    def latest(self, signals, now_utc):
-        return {s: Sample(s, now_utc, None, self.problems[s]) if s in self.problems
-                else Sample(s, now_utc, self.values[s]) for s in signals}
-
-    def history(self, signal, start_utc, end_utc):
-        return []
-
-
-class FakeDevice:
-    def __init__(self, name, mismatch=()):
-        self.name, self.up, self.mismatch = name, True, set(mismatch)
-        self.held: dict = {}
-        self.writes = 0
-
-    @property
-    def connected(self):
-        return self.up
-
-    async def connect(self):
-        if not self.up:
-            raise DeviceUnavailable(f"{self.name}: connection refused")
-
-    async def close(self):
-        pass
-
-    async def read(self, points):
-        return {p: PointStatus(p, True, self.held.get(p)) for p in points}
-
-    async def write(self, values):
-        if not self.up:
-            raise DeviceUnavailable(f"{self.name}: connection refused")
-        self.writes += 1
-        self.held.update(values)
-        statuses = tuple(PointStatus(p, True, (-1 if p in self.mismatch else v))
-                         for p, v in values.items())
-        return WriteResult(statuses, verified=not (self.mismatch & set(values)))
-
-
-class FakeAudit:
-    def __init__(self):
-        self.records: list[AuditRecord] = []
-
-    def append(self, record):
-        self.records.append(record)
-
-    def last(self, n=1):
-        return self.records[-n:]
-
-
-class Controller:
-    """The rule-based controller standing in for the MPC; can fail or be slow."""
-
-    def __init__(self, site):
-        self.inner = RuleBasedController(site)
-        self.fail = False
-        self.sleep_s = 0.0
-
-    def make_step(self, state, fc):
-        if self.sleep_s:
-            time.sleep(self.sleep_s)
-        if self.fail:
-            raise SolverFailed("infeasible (test)")
-        self.state = state
-        return self.inner.make_step(state, fc)
-
-
-def make(site, **kw):
-    hist = FakeHistorian(site)
-    plc, inv = FakeDevice("plc"), FakeDevice("inv")
-    rooms = {f"phi_sh_{r}_kw" for r in site.room_names}
-    routes = [DeviceRoute(plc, frozenset(rooms | {"p_sh_kw", "dhw_on", "p_dhw_kw", "heartbeat",
-                                                  "valid_until_epoch_s"})),
-              DeviceRoute(inv, frozenset({"p_bat_kw", "p_ev_kw", "p_pv_limit_kw", "heartbeat",
-                                          "valid_until_epoch_s"}), heartbeat_mod=2**16)]
-    audit = FakeAudit()
-    ctl = Controller(site)
-    cycle = Cycle(site, historian=hist, forecasts=lambda t0: reference_forecasts(site, t0),
-                  controller=ctl, rules=RuleBasedController(site),
-                  guard=Guard(limits_from_site(site, 10.0)), routes=routes, audit=audit,
-                  options=CycleOptions(site_id="t", solve_deadline_s=kw.get("deadline", 30.0),
-                                       dry_run=kw.get("dry_run", False)))
-    return cycle, hist, plc, inv, audit, ctl
-
-
-def run(cycle, t0):
-    return asyncio.run(cycle.run(t0))
+site = cycle_kit.site  # the module-scoped fixture, reused
 
 
 def test_phases_write_route_and_record(site):

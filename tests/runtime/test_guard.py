@@ -117,7 +117,7 @@ def test_naive_lease_is_an_input_error():
 
 
 def test_limits_from_site():
-    from factories import site
+    from tests.support.factories import site
     s = site(2)
     lim = limits_from_site(s, p_pv_max_kw=8.5)
     assert lim["p_bat_kw"] == (-s.battery.p_ds_max_kw, s.battery.p_ch_max_kw)

@@ -14,14 +14,14 @@ import uuid
 from datetime import timedelta
 
 import pytest
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req
 from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, digest
 from adapters.dso.http_api import HttpChannel, create_app
 from prosumer_daemon.flex.pump import publish_envelope, pump
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req
 
 GOOD = "sec-good-token-0123456789abcdef"
 EXPIRED = "sec-expired-token-0123456789ab"

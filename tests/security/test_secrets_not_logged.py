@@ -27,9 +27,6 @@ from pathlib import Path
 
 import pytest
 import structlog
-from factories import FLEX_SITE as SITE
-from factories import FLEX_T0 as T0
-from factories import make_envelope, make_service, req
 from fastapi.testclient import TestClient
 
 from adapters.dso.auth import TokenStore, load_tokens
@@ -43,6 +40,9 @@ from adapters.sim.plc_servers import SimOpcUaServer, make_certificate
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.flex.pump import publish_envelope, pump
 from prosumer_daemon.runtime import logging as runtime_logging
+from tests.support.factories import FLEX_SITE as SITE
+from tests.support.factories import FLEX_T0 as T0
+from tests.support.factories import make_envelope, make_service, req
 
 ROOT = Path(__file__).resolve().parents[2]
 DB_PW = "Db-S3cret-pw-7781"

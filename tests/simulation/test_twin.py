@@ -6,7 +6,6 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -545,18 +544,17 @@ def test_inputs_are_checked(exact):
         DigitalTwin(exact, utc(2021, 10, 30), early).step(TwinCommand())
 
 
-# ------------------------------------------------------------------ speed, independence
-def test_seven_days_at_one_minute_run_fast(params):
+# ------------------------------------------------------------------ seven days, independence
+def test_seven_days_at_one_minute_run(params):
+    """Seven days at the example's 1-min internal step (its wall time: benchmarks/bench_twin.py,
+    never a timed test)."""
     inputs, sessions = reference(START, 7.0)
     twin = DigitalTwin(params, START, inputs, sessions, seed=1)
-    t0 = time.perf_counter()
     for k in range(7 * 96):
         twin.step(TwinCommand(phi_sh_kw={n: 0.8 for n in ROOMS}, dhw_on=k % 6 == 0,
                               p_bat_kw=1.0 if k % 96 < 48 else -1.0, p_ev_kw=2.0))
         twin.measure()
-    elapsed = time.perf_counter() - t0
     assert params.dt_s == 60
-    assert elapsed < 15.0, f"7 days took {elapsed:.1f} s"
 
 
 def _imports(path: Path) -> set[str]:

@@ -1,8 +1,9 @@
 """The twin's YAML file → validated pydantic models (``twin.schema``) → ``TwinParams``.
 
-Schema and units: ``config/twin.example.yaml`` (documented field by field). Every problem is
-reported at once in one ``ConfigError``, each as ``<yaml.path[i].field> (line N): <message>
-(got <value>)``; ``ConfigError.problems`` holds ``(where, message)`` pairs. Checks that span
+Schema and units: ``config/twin.example.yaml`` (documented field by field). Read and reported by
+the shared loader ``prosumer_daemon.yamlconfig``: every problem at once in one ``ConfigError``,
+each as ``<yaml.path[i].field> (line N): <message> (got <value>)``; ``ConfigError.problems``
+holds ``(where, message)`` pairs; keys written twice are refused. Checks that span
 sections (room names referenced by adjacency, windows, airing and the initial state; tank layer
 indices; the PWM period against the time step) run once every field is valid.
 
@@ -12,12 +13,7 @@ Public API: :func:`load_twin_config`, :func:`parse_twin_config`.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
-import yaml
-from pydantic import ValidationError
-
-from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.simulation.twin import params as tp
 from prosumer_daemon.simulation.twin.schema import (
     ActuationCfg,
@@ -27,12 +23,11 @@ from prosumer_daemon.simulation.twin.schema import (
 )
 from prosumer_daemon.yamlconfig import (
     Loc,
-    compose_and_load,
-    config_error,
-    located,
-    pydantic_message,
-    raw_at,
-    syntax_error,
+    Problem,
+    YamlDocument,
+    document,
+    read_yaml,
+    validate,
 )
 
 # --------------------------------------------------------------------------------- cross checks
@@ -165,70 +160,21 @@ def to_twin_params(c: TwinCfg) -> tp.TwinParams:
     )
 
 
-# ------------------------------------------------------------------------------ error reporting
+# ---------------------------------------------------------------------------------------- loading
 
 
-def _join(messages: list[str]) -> str:
-    """One message for the branches of a union ("Input should be a valid number or list")."""
-    head = "Input should be "
-    if len(messages) > 1 and all(m.startswith(head) for m in messages):
-        return head + " or ".join(m.removeprefix(head) for m in messages)
-    return "; ".join(dict.fromkeys(messages))
+def _parse(doc: YamlDocument) -> tp.TwinParams:
+    def checks(cfg: TwinCfg) -> list[Problem]:
+        return [doc.at(loc, msg) for loc, msg in _cross_checks(cfg)]
 
-
-def _clean_loc(loc: tuple) -> Loc:
-    """Drop pydantic's union-branch labels (e.g. 'float', 'dict[str,float]') from a location."""
-    return tuple(p for p in loc if isinstance(p, int) or "[" not in p and p not in (
-        "float", "int", "str", "list", "dict", "function-after", "function-before"))
-
-
-def _fail(source: str, items: list[tuple[Loc, str]], data: Any, root: yaml.Node | None):
-    entries = []
-    for loc, msg in items:
-        found, value = raw_at(data, loc)
-        text = msg + (f" (got {value!r})" if found and not isinstance(value, dict | list) else "")
-        entry = (located(loc, root, merges=False), text)
-        if entry not in entries:
-            entries.append(entry)
-    raise config_error(source, "twin configuration", entries)
-
-
-def _parse(data: Any, source: str, root: yaml.Node | None) -> tp.TwinParams:
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: the twin configuration must be a mapping",
-                          [(source, "not a mapping")])
-    try:
-        cfg = TwinCfg.model_validate(data)
-    except ValidationError as err:
-        items = [(_clean_loc(tuple(e["loc"])), pydantic_message(e, TwinCfg))
-                 for e in err.errors()]
-        # a union (number | mapping) reports every branch: keep the most specific location
-        locs = {loc for loc, _ in items}
-        merged: dict[Loc, list[str]] = {}
-        for loc, m in items:
-            if not any(len(o) > len(loc) and o[:len(loc)] == loc for o in locs):
-                merged.setdefault(loc, []).append(m)
-        _fail(source, [(loc, _join(ms)) for loc, ms in merged.items()], data, root)
-    problems = _cross_checks(cfg)
-    if problems:
-        _fail(source, problems, data, root)
-    return to_twin_params(cfg)
+    return to_twin_params(validate(doc, TwinCfg, "twin configuration", checks=checks))
 
 
 def parse_twin_config(data: dict, source: str = "<dict>") -> tp.TwinParams:
     """Validate an already-loaded mapping (same rules as the file, without line numbers)."""
-    return _parse(data, source, None)
+    return _parse(document(data, source))
 
 
 def load_twin_config(path: str | Path) -> tp.TwinParams:
     """Read, validate and convert the twin YAML file; ``ConfigError`` lists every problem."""
-    source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{source}: cannot read: {err}", [(source, str(err))]) from err
-    try:
-        root, data = compose_and_load(text)
-    except yaml.YAMLError as err:
-        raise syntax_error(source, err, column=False) from err
-    return _parse(data, source, root)
+    return _parse(read_yaml(path))

@@ -1,4 +1,5 @@
-"""Pydantic models of the twin's YAML (``extra="forbid"``, frozen): types, ranges, defaults.
+"""Pydantic models of the twin's YAML (``StrictModel``: unknown keys refused, frozen): types,
+ranges, defaults.
 
 Field by field documentation: ``config/twin.example.yaml``. Loading, cross-section checks, error
 reporting and the conversion to ``TwinParams`` live in ``twin.config``.
@@ -13,7 +14,6 @@ from typing import Annotated, Literal
 from pydantic import (
     AfterValidator,
     AllowInfNan,
-    BaseModel,
     BeforeValidator,
     ConfigDict,
     Field,
@@ -21,6 +21,7 @@ from pydantic import (
 )
 
 from prosumer_daemon.yamlconfig import (
+    StrictModel,
     check_timezone,
     parse_clock,
     parse_local_datetime,
@@ -50,11 +51,7 @@ LocalTime = Annotated[datetime, BeforeValidator(partial(parse_local_datetime, ac
 # --------------------------------------------------------------------------------------- schema
 
 
-class _M(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class TwinInfo(_M):
+class TwinInfo(StrictModel):
     name: str = Field(min_length=1)
     timezone: Annotated[str, AfterValidator(check_timezone)] = "Europe/Zurich"
     dt_s: Annotated[Int, require(lambda v: 1 <= v <= 60 and 60 % v == 0,
@@ -63,13 +60,13 @@ class TwinInfo(_M):
                                            "must divide 15 (1, 3, 5 or 15)")] = 15
 
 
-class GlazingCfg(_M):
+class GlazingCfg(StrictModel):
     aperture_m2: NonNeg
     azimuth_deg: Azimuth | None = 180.0
 
 
-class RoomCfg(_M):
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+class RoomCfg(StrictModel):
+    model_config = ConfigDict(coerce_numbers_to_str=True)
     name: str = Field(min_length=1)
     c_air_kwh_per_k: Pos
     c_slab_kwh_per_k: Pos
@@ -84,29 +81,28 @@ class RoomCfg(_M):
     phi_on_kw: Pos = 2.0
 
 
-class AdjacencyCfg(_M):
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+class AdjacencyCfg(StrictModel):
+    model_config = ConfigDict(coerce_numbers_to_str=True)
     rooms: tuple[str, str]
     ua_kw_per_k: NonNeg
 
 
-class OccupancyCfg(_M):
+class OccupancyCfg(StrictModel):
     weekday: Profile
     weekend: Profile
     daily_variation_std: NonNeg = 0.0
 
 
-class WindowEventCfg(_M):
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True,
-                              populate_by_name=True)
+class WindowEventCfg(StrictModel):
+    model_config = ConfigDict(coerce_numbers_to_str=True, populate_by_name=True)
     room: str
     start: LocalTime = Field(alias="from")
     end: LocalTime = Field(alias="to")
     ua_kw_per_k: NonNeg
 
 
-class AiringCfg(_M):
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+class AiringCfg(StrictModel):
+    model_config = ConfigDict(coerce_numbers_to_str=True)
     rooms: list[str] = Field(min_length=1)
     events_per_day: NonNeg
     duration_min: tuple[Pos, Pos]
@@ -114,12 +110,12 @@ class AiringCfg(_M):
     ua_kw_per_k: NonNeg
 
 
-class WindowsCfg(_M):
+class WindowsCfg(StrictModel):
     events: list[WindowEventCfg] = []
     airing: AiringCfg | None = None
 
 
-class CopCfg(_M):
+class CopCfg(StrictModel):
     carnot_efficiency: Eff = 0.45
     condenser_approach_k: NonNeg = 3.0
     evaporator_approach_k: NonNeg = 6.0
@@ -130,12 +126,12 @@ class CopCfg(_M):
     defrost_band_c: tuple[Num, Num] = (-7.0, 4.0)
 
 
-class ActuationCfg(_M):
+class ActuationCfg(StrictModel):
     bias_std: NonNeg = 0.0
     noise_std: NonNeg = 0.0
 
 
-class HeatingCurveCfg(_M):
+class HeatingCurveCfg(StrictModel):
     t_supply_design_c: Num = 32.0
     t_amb_design_c: Annotated[Num, require(lambda v: v < 20, "must be below 20 °C")] = -8.0
     t_supply_at_20c_c: Num = 24.0
@@ -143,7 +139,7 @@ class HeatingCurveCfg(_M):
     t_supply_max_c: Num = 40.0
 
 
-class SpaceHeatingCfg(_M):
+class SpaceHeatingCfg(StrictModel):
     phi_max_kw: Pos
     p_aux_kw: NonNeg = 0.0
     min_on_min: NonNeg = 5.0
@@ -154,7 +150,7 @@ class SpaceHeatingCfg(_M):
     actuation: ActuationCfg = ActuationCfg()
 
 
-class DhwHeatPumpCfg(_M):
+class DhwHeatPumpCfg(StrictModel):
     condenser_layers: tuple[Int, Int]
     phi_nominal_kw: Pos
     t_cond_ref_c: Num = 50.0
@@ -168,7 +164,7 @@ class DhwHeatPumpCfg(_M):
     actuation: ActuationCfg = ActuationCfg()
 
 
-class TankCfg(_M):
+class TankCfg(StrictModel):
     volume_l: Pos
     layers: Annotated[Int, require(lambda v: 6 <= v <= 200,
                                    "must be an integer from 6 to 200 (a stratified tank)")]
@@ -184,7 +180,7 @@ class TankCfg(_M):
     heat_pump: DhwHeatPumpCfg
 
 
-class StorageCfg(_M):
+class StorageCfg(StrictModel):
     capacity_kwh: Pos
     p_ch_max_kw: NonNeg
     p_ds_max_kw: NonNeg
@@ -195,7 +191,7 @@ class StorageCfg(_M):
     taper_band_pct: Annotated[Num, require(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
 
 
-class PvCfg(_M):
+class PvCfg(StrictModel):
     latitude_deg: Annotated[Num, require(lambda v: -90 <= v <= 90, "must be in [-90, 90]")]
     longitude_deg: Annotated[Num, require(lambda v: -180 <= v <= 180, "must be in [-180, 180]")]
     tilt_deg: Annotated[Num, require(lambda v: 0 <= v <= 90, "must be in [0, 90] degrees")]
@@ -212,7 +208,7 @@ class PvCfg(_M):
     eta_inv_nom: Eff = 0.96
 
 
-class GridTargetCfg(_M):
+class GridTargetCfg(StrictModel):
     meter_delay_s: NonNeg = 1.0
     response_tau_s: NonNeg = 2.0
     ramp_kw_per_s: Pos = 2.0
@@ -220,7 +216,7 @@ class GridTargetCfg(_M):
     meter_noise_rel: Annotated[Num, require(lambda v: 0 <= v < 0.5, "must be in [0, 0.5)")] = 0.005
 
 
-class SensorsCfg(_M):
+class SensorsCfg(StrictModel):
     t_room_c: NonNeg = 0.0
     t_dhw_c: NonNeg = 0.0
     soc_pct: NonNeg = 0.0
@@ -228,8 +224,8 @@ class SensorsCfg(_M):
     dhw_draw_rel: NonNeg = 0.0
 
 
-class InitialCfg(_M):
-    model_config = ConfigDict(extra="forbid", frozen=True, coerce_numbers_to_str=True)
+class InitialCfg(StrictModel):
+    model_config = ConfigDict(coerce_numbers_to_str=True)
     t_room_c: Num | dict[str, Num]
     t_slab_c: Num | dict[str, Num] | None = None
     t_dhw_c: Num | list[Num] = 50.0
@@ -237,7 +233,7 @@ class InitialCfg(_M):
     soc_ev_pct: Pct = 50.0
 
 
-class TwinCfg(_M):
+class TwinCfg(StrictModel):
     twin: TwinInfo
     rooms: list[RoomCfg] = Field(min_length=1)
     adjacency: list[AdjacencyCfg] = []

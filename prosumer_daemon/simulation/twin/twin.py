@@ -18,14 +18,13 @@ not depend on how often ``measure`` is called or on other streams being switched
 from __future__ import annotations
 
 from collections.abc import Iterable
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Protocol
 from zoneinfo import ZoneInfo
 
 import numpy as np
 import pandas as pd
 
-from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.errors import InputError
 from prosumer_daemon.simulation.twin import heatpump as hp
 from prosumer_daemon.simulation.twin import solar
@@ -41,6 +40,9 @@ from prosumer_daemon.simulation.twin.rooms import RoomNetwork
 from prosumer_daemon.simulation.twin.schedules import occupancy_fraction, window_openings
 from prosumer_daemon.simulation.twin.storage import Storage
 from prosumer_daemon.simulation.twin.tank import StratifiedTank, mix_inversions
+
+# the inputs' step (the twin imports nothing of the controller, not even its time grid)
+INPUT_STEP = timedelta(minutes=15)
 
 REQUIRED_COLUMNS = ("t_amb_c", "ghi_w_per_m2", "p_fix_kw", "dhw_draw_l")
 STREAM_SENSOR = 1
@@ -111,7 +113,7 @@ class DigitalTwin:
         self._names = params.room_names
         self._prepare_inputs(df)
         self._prepare_ev(ev_sessions)
-        end = df.index[-1] + QUARTER_HOUR
+        end = df.index[-1] + INPUT_STEP
         self._windows = window_openings(params.window_events, params.airing, self._names,
                                         self._tz, self.seed, df.index[0].to_pydatetime(),
                                         end.to_pydatetime())
@@ -133,7 +135,7 @@ class DigitalTwin:
         ghi = df["ghi_w_per_m2"].to_numpy(float)
         self._bad_int = ~(np.isfinite(self._t_amb_int) & np.isfinite(self._p_fix)
                           & np.isfinite(self._draw) & np.isfinite(ghi))
-        mid = (df.index + QUARTER_HOUR / 2).tz_convert(None).to_numpy()
+        mid = (df.index + INPUT_STEP / 2).tz_convert(None).to_numpy()
         t_amb = np.nan_to_num(self._t_amb_int)
         comp = solar.irradiance_components(mid, np.nan_to_num(ghi), p.pv.latitude_deg,
                                            p.pv.longitude_deg)

@@ -1,4 +1,6 @@
-"""Fixtures shared by the SQL historian and audit tests (import them into a test module).
+"""Fixtures shared by the SQL historian and audit tests (import them into a test module:
+``db_engine = sql_fixtures.db_engine`` after
+``from tests.support import sql as sql_fixtures``).
 
 ``db_engine`` runs each test on SQLite (a temporary file, always) and on PostgreSQL at
 ``$PROSUMER_TEST_PG_URL`` (start one with ``tools/pg_ci.sh``). Without that variable the

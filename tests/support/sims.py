@@ -1,17 +1,16 @@
-"""Shared set-up of the reliability tests: point maps and the sim servers behind a FaultProxy."""
+"""Shared set-up of the tests against the sim servers: the example point maps (the OPC UA one
+without security) and a sim server behind a FaultProxy with the real adapter pointed at it."""
 
 from __future__ import annotations
 
 import contextlib
-from pathlib import Path
 
 from adapters.modbus.device import ModbusDevice
 from adapters.opcua.device import OpcUaDevice
 from adapters.points import load_point_map
 from adapters.sim.fault_proxy import FaultProxy
 from adapters.sim.plc_servers import SimModbusServer, SimOpcUaServer
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.support import ROOT
 
 
 def opcua_map():

@@ -1,22 +1,19 @@
-"""A short daemon-like loop for the SIGKILL test (run as a script, not collected by pytest).
+"""A short daemon-like loop for the SIGKILL test (tests/reliability/test_sigkill.py), run as a
+module from the repository root; not collected by pytest.
 
-``python killable_loop.py AUDIT_DB INDICES SLOW_INDEX``: runs the real Cycle (rule-based
-controller as the MPC, fake historian) with a SqlAuditStore on the SQLite file ``AUDIT_DB``, the
-write journal ``AUDIT_DB.journal.json`` and two real devices: the PLC (SimOpcUaServer +
-OpcUaDevice) and the inverter (SimModbusServer + ModbusDevice), for the comma-separated cycle
-``INDICES`` (t0 = T0 + index · 15 min). In cycle ``SLOW_INDEX`` the inverter write waits 60 s
-after the PLC was written (prints ``HALF <id>``), so the parent can kill the process in the
-middle of a write batch.
+``python -m tests.support.killable_loop AUDIT_DB INDICES SLOW_INDEX``: runs the real Cycle
+(rule-based controller as the MPC, fake historian) with a SqlAuditStore on the SQLite file
+``AUDIT_DB``, the write journal ``AUDIT_DB.journal.json`` and two real devices: the PLC
+(SimOpcUaServer + OpcUaDevice) and the inverter (SimModbusServer + ModbusDevice), for the
+comma-separated cycle ``INDICES`` (t0 = T0 + index · 15 min). In cycle ``SLOW_INDEX`` the
+inverter write waits 60 s after the PLC was written (prints ``HALF <id>``), so the parent can
+kill the process in the middle of a write batch.
 """
 
 from __future__ import annotations
 
 import asyncio
 import sys
-from pathlib import Path
-
-HERE = Path(__file__).resolve().parent
-sys.path[:0] = [str(HERE), str(HERE.parent / "runtime"), str(HERE.parents[1])]
 
 
 class SlowWrite:
@@ -37,8 +34,6 @@ class SlowWrite:
 
 async def main(db: str, indices: list[int], slow: int) -> None:
     import sqlalchemy as sa
-    from reliability_kit import modbus_map, opcua_map
-    from test_cycle import STEP, T0, FakeHistorian
 
     from adapters.historian_sql import SqlAuditStore
     from adapters.journal import FileWriteJournal
@@ -50,8 +45,12 @@ async def main(db: str, indices: list[int], slow: int) -> None:
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions, DeviceRoute, cycle_id_for
     from prosumer_daemon.runtime.guard import Guard, limits_from_site
     from prosumer_daemon.simulation.scenario import reference_forecasts
+    from tests.support import ROOT
+    from tests.support.cycle import STEP, T0
+    from tests.support.fakes import FakeHistorian
+    from tests.support.sims import modbus_map, opcua_map
 
-    site = load_site_config(HERE.parents[1] / "config/site.example.yaml")
+    site = load_site_config(ROOT / "config/site.example.yaml")
     async with SimOpcUaServer(opcua_map()) as plc_sim, SimModbusServer(modbus_map()) as inv_sim:
         plc = OpcUaDevice(plc_sim.point_map)
         inv = SlowWrite(ModbusDevice(inv_sim.point_map))
