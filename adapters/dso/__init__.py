@@ -2,7 +2,9 @@
 
 * :mod:`.files` — JSON files in a folder (``inbox/``, ``outbox/``, ``archive/``, ``rejected/``);
 * :mod:`.http_api` — a local HTTP API (FastAPI) with bearer-token auth and polling;
-* :mod:`.pump` — glue that feeds a channel's messages to the ``FlexService`` and sends its answers.
+* :mod:`.channels` — several channels as one.
+
+The pump between a channel and the ``FlexService`` is ``prosumer_daemon.flex.pump``.
 
 The HTTP module needs ``fastapi``/``uvicorn``; import it explicitly, it is not imported here.
 """
