@@ -106,6 +106,14 @@ class Plan:
         """Aggregate power of every asset except uncontrolled loads (the DSO's P)."""
         return self.p_gtb_kw + self.p_btg_kw - self.p_fix_kw
 
+    def deficit_kh(self) -> dict[str, float]:
+        """Planned K·h below the planning lower bounds, per room and for the tank ("dhw")."""
+        dt = self.dt_h
+        out = {r: float(np.sum(np.maximum(self.t_room_lo_c[r][1:] - t[1:], 0.0) * dt))
+               for r, t in self.t_room_c.items()}
+        out["dhw"] = float(np.sum(np.maximum(self.t_dhw_lo_c[1:] - self.t_dhw_c[1:], 0.0) * dt))
+        return out
+
     def step_at(self, t0: datetime) -> Setpoints | None:
         """The step covering ``t0`` as setpoints, valid to the step's end (the fallback
         ladder's "previous plan" level); None when the plan does not cover ``t0``."""

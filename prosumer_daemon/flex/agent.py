@@ -8,7 +8,9 @@ request accepted so far** held hard within ``plan_tolerance_share`` of the toler
 the building cannot hold them all or if a room (the tank) would lose more than
 ``MAX_ROOM_EXTRA_KH`` (``MAX_TANK_EXTRA_KH``) of planned comfort against the plan without it.
 An accepted request's verification plan is the plan the next request is compared with and the
-plan the cycle executes (``verified_plan``): no second solve. Pure: no IO, no clock.
+plan the cycle executes (``verified_plan``): no second solve. The energy bounds keep to the same
+comfort allowance, so the envelope promises only what this check can accept. Pure: no IO, no
+clock.
 """
 
 from __future__ import annotations
@@ -18,8 +20,6 @@ import uuid
 from collections import deque
 from dataclasses import dataclass, field
 from datetime import datetime
-
-import numpy as np
 
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan
@@ -36,15 +36,6 @@ MAX_ROOM_EXTRA_KH = 0.05  # half of what the experiment counts as comfort lost (
 MAX_TANK_EXTRA_KH = 0.5
 HARD_TOL_KW = 0.01  # "the request as a hard constraint" in the under-promise check
 ENVELOPE_TIMES_KEEP = 10_000  # FlexAgent.envelope_s: the last envelope timings (≈ 100 days)
-
-
-def deficit_kh(plan: Plan) -> dict[str, float]:
-    """Planned K·h below the (planning) lower bounds per room and for the tank ("dhw")."""
-    dt = plan.dt_h
-    out = {r: float(np.sum(np.maximum(plan.t_room_lo_c[r][1:] - t[1:], 0.0) * dt))
-           for r, t in plan.t_room_c.items()}
-    out["dhw"] = float(np.sum(np.maximum(plan.t_dhw_lo_c[1:] - plan.t_dhw_c[1:], 0.0) * dt))
-    return out
 
 
 @dataclass
@@ -77,7 +68,8 @@ class FlexAgent:
     def _bounds_problems(self) -> EnvelopeProblems:
         key = self.mpc.grid
         if key not in self._problems:
-            self._problems = {key: EnvelopeProblems(self.site, key)}
+            self._problems = {key: EnvelopeProblems(
+                self.site, key, comfort_allowance_kh=(MAX_ROOM_EXTRA_KH, MAX_TANK_EXTRA_KH))}
         return self._problems[key]
 
     def windows(self) -> list[TrackingWindow]:
@@ -112,7 +104,7 @@ class FlexAgent:
                                    accepted=self.windows())
         except SolveError as err:
             return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}", None
-        with_req, without = deficit_kh(plan), deficit_kh(self._plan)
+        with_req, without = plan.deficit_kh(), self._plan.deficit_kh()
         for name, kh in with_req.items():
             extra = kh - without[name]
             limit = MAX_TANK_EXTRA_KH if name == "dhw" else MAX_ROOM_EXTRA_KH

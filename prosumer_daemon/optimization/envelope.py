@@ -64,6 +64,13 @@ class _Bound:
     def __init__(self, site: SiteParams, grid: TimeGrid, name: str, sign: float):
         self.name = name
         self.ocp = ocp = OcpProblem(site, grid, "relaxed", reserve_all=True)
+        # comfort: no room (nor the tank) below its planning bound by more K·h than the plan
+        # plus the acceptance policy's allowance (``EnvelopeProblems.comfort_allowance_kh``)
+        self.cap_rooms = cp.Parameter(len(site.rooms), nonneg=True, name="deficit_cap_rooms")
+        self.cap_tank = cp.Parameter(nonneg=True, name="deficit_cap_tank")
+        dtw = np.broadcast_to(grid.dt_h, (len(site.rooms), grid.n))
+        comfort = [cp.sum(cp.multiply(ocp.rooms.pen_lo.slack, dtw), axis=1) <= self.cap_rooms,
+                   cp.sum(cp.multiply(ocp.dhw.pen_lo.slack, grid.dt_h)) <= self.cap_tank]
         self.u = (ocp.rooms.p_sh + ocp.dhw.p + ocp.bat.p_ch + ocp.bat.p_ds + ocp.ev.p_ch
                   + ocp.ev.p_ds)
         t_h = grid.boundary_h[:-1]
@@ -73,7 +80,7 @@ class _Bound:
                      + ocp.costs.ev_departure_g + ocp.costs.ev_unserved_g)
         pv = ocp.p_pv == (0.0 if sign < 0 else ocp.p_pv_hat)  # E↑: PV fully curtailed
         self.problem = cp.Problem(cp.Minimize(penalties + sign * (w @ self.u)),
-                                  ocp.constraints + [pv])
+                                  ocp.constraints + [pv, *comfort])
 
     def solve(self, x: OcpInputs, time_limit_s: float) -> tuple[np.ndarray, dict]:
         """U on the grid and the SOC trajectories of this bound."""
@@ -94,9 +101,11 @@ class EnvelopeProblems:
     both are solved at once in two threads (Clarabel releases the GIL; `benchmarks/bench_cycle.py`,
     30 rooms: bounds + envelope 0.44 → 0.28 s on 2 cores)."""
 
-    def __init__(self, site: SiteParams, grid: TimeGrid):
+    def __init__(self, site: SiteParams, grid: TimeGrid,
+                 comfort_allowance_kh: tuple[float, float] = (np.inf, np.inf)):
         s = replace(site, pv=replace(site.pv, curtailment=True))
         self.site, self.grid = site, grid
+        self.comfort_allowance_kh = comfort_allowance_kh  # (per room, tank) beyond the plan
         self.up_bound = _Bound(s, grid, "E_up", -1.0)
         self.down_bound = _Bound(s, grid, "E_down", 1.0)
         self.up, self.down = self.up_bound.problem, self.down_bound.problem
@@ -112,6 +121,12 @@ class EnvelopeProblems:
         if plan.n != self.grid.n:
             raise ValueError(f"plan has {plan.n} steps, the envelope grid {self.grid.n}")
         t = time.perf_counter()
+        deficit = plan.deficit_kh()
+        room_kh, tank_kh = self.comfort_allowance_kh
+        caps = np.array([deficit[r.name] for r in self.site.rooms]) + min(room_kh, 1e6)
+        for b in (self.up_bound, self.down_bound):
+            b.cap_rooms.value = caps
+            b.cap_tank.value = deficit["dhw"] + min(tank_kh, 1e6)
         limit = self.site.solver.time_limit_s
         later = self._pool.submit(self.down_bound.solve, x, limit)  # E↓ beside E↑
         try:
