@@ -129,9 +129,13 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
             bf, cf = base.kpis["avg_footprint_g_per_kwh"], k["avg_footprint_g_per_kwh"]
             entry["footprint_reduction_vs_baseline_pct"] = (
                 reduction_pct(cf, bf) if bf and cf else None)
+            entry["reduction_vs_baseline_corrected_pct"] = reduction_pct(
+                k["emission_kg_corrected"], base.kpis["emission_kg_corrected"])
         if perf is not None:
             entry["gap_to_perfect_pct"] = -reduction_pct(k["emission_kg"],
                                                          perf.kpis["emission_kg"])
+            entry["gap_to_perfect_corrected_pct"] = -reduction_pct(
+                k["emission_kg_corrected"], perf.kpis["emission_kg_corrected"])
         doc["controllers"][name] = entry
     (out / "identification.json").write_text(json.dumps(exp.identification, indent=1) + "\n")
     if len(exp.runs) > 1:

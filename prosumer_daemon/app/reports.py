@@ -31,21 +31,28 @@ def plan_summary(plan: Plan) -> str:
 
 def comparison_table(doc: dict) -> str:
     """The printed table of ``simulate --compare`` (and of a single run)."""
-    rows = [f"{'controller':<10} {'emission kg':>11} {'footprint g/kWh':>15} {'import kWh':>10} "
-            f"{'export kWh':>10} {'comfort K·h':>12} {'DHW K·h':>8} {'EV short kWh':>12} "
-            f"{'vs baseline':>11} {'vs perfect':>10}"]
+    rows = [f"{'controller':<10} {'emission kg':>11} {'corrected kg':>12} "
+            f"{'footprint g/kWh':>15} {'import kWh':>10} {'export kWh':>10} "
+            f"{'comfort K·h':>12} {'DHW K·h':>8} {'EV short kWh':>12} {'vs baseline':>11} "
+            f"{'corr.':>8} {'vs perfect':>10}"]
+
+    def pct(v) -> str:
+        return "" if v is None else f"{v:+.1f} %"
+
     for name, e in doc["controllers"].items():
         k = e["kpis"]
-        fp = k["avg_footprint_g_per_kwh"]
-        red = e.get("reduction_vs_baseline_pct")
-        gap = e.get("gap_to_perfect_pct")
+        fp = k.get("avg_footprint_g_per_kwh")
+        corr = k.get("emission_kg_corrected")
         rows.append(
-            f"{name:<10} {k['emission_kg']:>11.2f} {fp if fp is None else round(fp, 1):>15} "
+            f"{name:<10} {k['emission_kg']:>11.2f} "
+            f"{'n/a' if corr is None else f'{corr:.2f}':>12} "
+            f"{'n/a' if fp is None else f'{fp:.1f}':>15} "
             f"{k['import_kwh']:>10.1f} {k['export_kwh']:>10.1f} "
             f"{sum(k['comfort_kh'].values()):>12.2f} {k['dhw_violation_kh']:>8.2f} "
             f"{k['ev_departure_shortfall_kwh']:>12.2f} "
-            f"{'' if red is None else f'{red:+.1f} %':>11} "
-            f"{'' if gap is None else f'{gap:+.1f} %':>10}")
+            f"{pct(e.get('reduction_vs_baseline_pct')):>11} "
+            f"{pct(e.get('reduction_vs_baseline_corrected_pct')):>8} "
+            f"{pct(e.get('gap_to_perfect_pct')):>10}")
     for name, e in doc["controllers"].items():
         f = e["kpis"].get("flex_summary")
         if f:

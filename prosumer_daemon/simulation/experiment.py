@@ -43,7 +43,12 @@ from prosumer_daemon.optimization.mpc import MpcController
 from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
 from prosumer_daemon.runtime.envelope_stage import FlexStage
 from prosumer_daemon.simulation.flex_experiment import EmulatedDso, flex_kpis, flex_summary
-from prosumer_daemon.simulation.kpis import EvDeparture, kpis
+from prosumer_daemon.simulation.kpis import (
+    EvDeparture,
+    kpis,
+    storage_corrected,
+    stored_change_kwh,
+)
 from prosumer_daemon.simulation.reference_data import (
     DATA_START_UTC,
     load_ev_sessions,
@@ -86,6 +91,7 @@ class ControllerRun:
     table: pd.DataFrame
     departures: list[EvDeparture]
     stage: FlexStage | None = None
+    stored: dict | None = None  # the change in stored energy (``kpis.stored_change_kwh``)
 
 
 @dataclass
@@ -163,6 +169,7 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
                   envelope=stage, options=CycleOptions(site_id="virtual-site"),
                   logger=NullLog())
     loop = ClosedLoop(site, twin, inputs, historian.write, ports.plant, baseline=baseline)
+    first = twin.state()
     t0 = t_start
     try:
         while t0 < t_end:
@@ -174,7 +181,9 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
                 progress(1)
     finally:
         await cycle.close()
-    return ControllerRun(loop.table(), loop.tracker.departures, stage)
+    df = loop.table()
+    return ControllerRun(df, loop.tracker.departures, stage,
+                         stored_change_kwh(twin.params, first, twin.state(), df))
 
 
 # --- identification from twin history --------------------------------------------------------
@@ -350,6 +359,7 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
         out = run(c, dso, c)
         df, deps = out.table, out.departures
         k = kpis(df, rooms, QUARTER_HOUR.total_seconds() / 3600, deps)
+        k.update(storage_corrected(k, df, out.stored))
         flex = None
         if out.stage is not None:
             # the same controller without any request: what the requests cost and changed

@@ -81,3 +81,37 @@ def kpis(df: pd.DataFrame, rooms: list[str], dt_h: float,
 def reduction_pct(value: float, reference: float) -> float:
     """How much lower ``value`` is than ``reference``, in % of the reference."""
     return 100.0 * (reference - value) / reference if reference else float("nan")
+
+
+def stored_change_kwh(params, start, end, df: pd.DataFrame) -> dict[str, float]:
+    """The change in stored energy from twin state ``start`` to ``end`` (``TwinState``), as the
+    electricity it took or would take: rooms (air and slab) C·ΔT and the tank C·ΔT divided by the
+    run's own mean COPs (heat ÷ electricity of ``df``), battery and EV ΔE·η_ds (what the stored
+    energy gives back). ``params``: the ``TwinParams`` (the plant's true capacities)."""
+    dt = 0.25
+    phi_sh = sum(df[c].sum() for c in df.columns if c.startswith("phi_sh_kw.")) * dt
+    p_sh = df["p_sh_kw"].sum() * dt
+    cop_sh = phi_sh / p_sh if p_sh > 1e-9 else 3.0
+    p_dhw = df["p_dhw_kw"].sum() * dt
+    cop_dhw = df["phi_dhw_kw"].sum() * dt / p_dhw if p_dhw > 1e-9 else 2.5
+    rooms_kwh_th = sum(r.c_air_kwh_per_k * (end.t_air_c[r.name] - start.t_air_c[r.name])
+                       + r.c_slab_kwh_per_k * (end.t_slab_c[r.name] - start.t_slab_c[r.name])
+                       for r in params.rooms)
+    tank = params.dhw
+    c_tank = tank.volume_l * tank.rho_cp_kj_per_l_k / 3600.0  # kWh/K for the whole tank
+    tank_kwh_th = c_tank * (end.t_dhw_avg_c - start.t_dhw_avg_c)
+    out = {"rooms": rooms_kwh_th / cop_sh, "tank": tank_kwh_th / cop_dhw,
+           "battery": (end.e_bat_kwh - start.e_bat_kwh) * params.battery.eta_ds,
+           "ev": (end.e_ev_kwh - start.e_ev_kwh) * params.ev.eta_ds}
+    out["total"] = float(sum(out.values()))
+    return {k: float(v) for k, v in out.items()}
+
+
+def storage_corrected(k: dict, df: pd.DataFrame, stored: dict[str, float]) -> dict:
+    """``emission_kg_corrected``: the emission with the change in stored energy credited (more
+    stored at the end) or debited at the period's mean import carbon intensity."""
+    imp = df["p_gtb_kw"].to_numpy(float)
+    ci = df["ci_g_per_kwh"].to_numpy(float)
+    mean_ci = float(np.sum(imp * ci) / np.sum(imp)) if np.sum(imp) > 0 else float(np.mean(ci))
+    return {"emission_kg_corrected": k["emission_kg"] - stored["total"] * mean_ci / 1000.0,
+            "stored_change_kwh_el": stored, "mean_import_ci_g_per_kwh": mean_ci}
