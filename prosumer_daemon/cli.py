@@ -219,8 +219,9 @@ def identify(
 @app.command()
 def simulate(
     scenario: str = typer.Option("nov-2021", help="shipped scenario name or a scenario YAML"),
-    controller: str = typer.Option("mpc", help="mpc, baseline or perfect"),
-    compare: str | None = typer.Option(None, help="comma list, e.g. mpc,baseline,perfect"),
+    controller: str = typer.Option("mpc", help="mpc, baseline, selfconsumption or perfect"),
+    compare: str | None = typer.Option(
+        None, help="comma list, e.g. mpc,baseline,selfconsumption,perfect"),
     days: int | None = typer.Option(None, min=1, help="days to simulate (default: scenario's)"),
     start: str | None = typer.Option(None, help="first day (YYYY-MM-DD, local) instead of the "
                                                 "scenario's"),

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from adapters.points import PointMap, from_raw, refusal, to_raw
+from adapters.points import Point, PointMap, from_raw, refusal, to_raw
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.ports import PointStatus, WriteResult
 
@@ -79,7 +79,8 @@ def testbed_maps(site: SiteParams, plc_example: PointMap, inverter_example: Poin
     """The PLC and inverter point maps of a virtual building: the example maps with one
     ``phi_sh_<room>_kw`` per room of ``site`` (the example's first room point as the pattern,
     its maximum the room's), and without the grid-target points when the site has no such mode
-    (``flex.grid_target_mode`` false)."""
+    (``flex.grid_target_mode`` false); with a ``battery_self_consumption`` switch (the inverter's
+self-consumption work mode, for the ``selfconsumption`` baseline) added if the example has none."""
     pts = dict(plc_example.points)
     rooms = [n for n in pts if n.startswith("phi_sh_")]
     pattern = pts[rooms[0]]
@@ -92,6 +93,9 @@ def testbed_maps(site: SiteParams, plc_example: PointMap, inverter_example: Poin
             "node": f"s=MAIN.stSupervisor.fPhiSh_{r.name}", "max": float(hi), "description": ""})
     plc = plc_example.model_copy(update={"points": pts})
     inv_pts = dict(inverter_example.points)
+    if "battery_self_consumption" not in inv_pts:  # the inverter's work-mode register
+        free = 1 + max(p.address + p.n_registers - 1 for p in inv_pts.values())
+        inv_pts["battery_self_consumption"] = Point(type="BOOL", address=free, writable=True)
     if not site.flex.grid_target_mode:
         for n in ("p_flex_target_kw", "flex_target_enable"):
             inv_pts.pop(n, None)

@@ -111,7 +111,11 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
         "history_wall_s": exp.history_wall_s,
         "controllers": {},
     }
-    base = exp.runs.get("baseline")
+    # the headline baseline is the stronger of the two (lower storage-corrected emission)
+    bases = [exp.runs[b] for b in ("baseline", "selfconsumption") if b in exp.runs]
+    base = min(bases, key=lambda r: r.kpis["emission_kg_corrected"]) if bases else None
+    if base is not None:
+        doc["stronger_baseline"] = base.controller
     perf = exp.runs.get("perfect")
     for name, run in exp.runs.items():
         folder = out if len(exp.runs) == 1 else out / name
@@ -123,7 +127,11 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
         run.timeseries.to_csv(folder / "timeseries.csv", index=False)
         figures(run.timeseries, rooms, folder, f"{scn.name}: {name}")
         entry = {"kpis": k}
+        for b in bases:
+            entry[f"reduction_vs_{b.controller}_corrected_pct"] = reduction_pct(
+                k["emission_kg_corrected"], b.kpis["emission_kg_corrected"])
         if base is not None:
+            # vs the stronger baseline (``stronger_baseline``)
             entry["reduction_vs_baseline_pct"] = reduction_pct(k["emission_kg"],
                                                                base.kpis["emission_kg"])
             bf, cf = base.kpis["avg_footprint_g_per_kwh"], k["avg_footprint_g_per_kwh"]

@@ -31,10 +31,13 @@ def plan_summary(plan: Plan) -> str:
 
 def comparison_table(doc: dict) -> str:
     """The printed table of ``simulate --compare`` (and of a single run)."""
-    rows = [f"{'controller':<10} {'emission kg':>11} {'corrected kg':>12} "
+    rows = [f"{'controller':<15} {'emission kg':>11} {'corrected kg':>12} "
             f"{'footprint g/kWh':>15} {'import kWh':>10} {'export kWh':>10} "
             f"{'comfort K·h':>12} {'DHW K·h':>8} {'EV short kWh':>12} {'vs baseline':>11} "
             f"{'corr.':>8} {'vs perfect':>10}"]
+    if doc.get("stronger_baseline"):
+        rows.insert(0, f"(vs baseline: against the stronger baseline, {doc['stronger_baseline']}; "
+                       "corr.: storage-corrected)")
 
     def pct(v) -> str:
         return "" if v is None else f"{v:+.1f} %"
@@ -44,7 +47,7 @@ def comparison_table(doc: dict) -> str:
         fp = k.get("avg_footprint_g_per_kwh")
         corr = k.get("emission_kg_corrected")
         rows.append(
-            f"{name:<10} {k['emission_kg']:>11.2f} "
+            f"{name:<15} {k['emission_kg']:>11.2f} "
             f"{'n/a' if corr is None else f'{corr:.2f}':>12} "
             f"{'n/a' if fp is None else f'{fp:.1f}':>15} "
             f"{k['import_kwh']:>10.1f} {k['export_kwh']:>10.1f} "

@@ -11,6 +11,12 @@ Its parameters are fixed by the paper and DESIGN §7 and are not to be tuned:
   cover the other loads, never charges from the grid. This follows DESIGN §7 word for word: while
   PV produces, the battery takes that production even when loads draw from the grid.
 
+``RuleBasedController(site, self_consumption=True)`` is the second fixed baseline
+(``selfconsumption``, DESIGN §7 as amended): the same SH/DHW/EV rules, the battery left to the
+inverter's own self-consumption mode (``Setpoints.battery_self_consumption``: it charges from the
+PV surplus and covers the net demand on the measured meter, never from the grid); its plan
+predicts the battery that way on the forecasts.
+
 ``make_step`` predicts the rules over the horizon on the base grid with the controller models, so
 the returned Plan is a real trajectory; only the first step's switching decisions are kept in the
 controller's memory. It is also the daemon's fallback controller.
@@ -57,8 +63,11 @@ class RuleBasedController:
 
     name = "baseline"
 
-    def __init__(self, site: SiteParams, horizon_steps: int | None = None):
+    def __init__(self, site: SiteParams, horizon_steps: int | None = None,
+                 self_consumption: bool = False):
         self.site = site
+        self.self_consumption = self_consumption
+        self.name = "selfconsumption" if self_consumption else "baseline"
         self.horizon_steps = horizon_steps
         self.memory: RuleMemory | None = None
 
@@ -170,7 +179,13 @@ class RuleBasedController:
             other = (phi[:, k].sum() / site.space_heating.cop + d.p_max_kw * z[k] + ev_ch[k]
                      + float(forecasts.p_fix_kw[k]))
             b = site.battery
-            if p_pv < 0.0:
+            if self.self_consumption:  # the inverter's mode: surplus in, net demand out
+                room_b = max((100.0 - bat_c.a * soc_b[k]) / bat_c.b_ch_pct_per_kw, 0.0)
+                avail = max(bat_c.a * soc_b[k] / bat_c.b_ds_pct_per_kw, 0.0)
+                rest = other + p_pv
+                bat_ch[k] = min(max(-rest, 0.0), b.p_ch_max_kw, room_b)
+                bat_ds[k] = -min(max(rest, 0.0), b.p_ds_max_kw, avail)
+            elif p_pv < 0.0:
                 room_b = max((100.0 - bat_c.a * soc_b[k]) / bat_c.b_ch_pct_per_kw, 0.0)
                 bat_ch[k] = min(-p_pv, b.p_ch_max_kw, room_b)
             else:
@@ -202,6 +217,7 @@ class RuleBasedController:
             p_bat_kw=float(bat_ch[0] + bat_ds[0]), p_ev_kw=float(ev_ch[0] + ev_ds[0]),
             p_pv_limit_kw=None, valid_from_utc=t0,
             valid_until_utc=t0 + step + timedelta(minutes=5),
+            battery_self_consumption=self.self_consumption,
         )
         tgt = np.full(n + 1, np.nan)
         m = min(len(forecasts.ev_departure_soc_pct), n + 1)

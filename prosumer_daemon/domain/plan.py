@@ -49,6 +49,7 @@ class Setpoints:
     valid_from_utc: datetime
     valid_until_utc: datetime
     p_flex_target_kw: float | None = None  # inside a DSO window: the aggregate to hold locally
+    battery_self_consumption: bool = False  # the inverter runs its own self-consumption mode
 
     def to_dict(self) -> dict:
         d = asdict(self)

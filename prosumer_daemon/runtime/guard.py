@@ -17,7 +17,8 @@ Points (units in the names; signs of ``Setpoints``: battery/EV charge > 0): ``ph
 +1 per cycle, wraps) and ``valid_until_epoch_s`` (the lease, UTC seconds since 1970, int).
 With limits for ``p_flex_target_kw`` (an inverter with a grid-target mode), inside an accepted
 DSO window it carries the aggregate to hold and ``flex_target_enable`` is true; outside, 0 and
-false. A numeric point needs limits; one without gets its safe default and a report, except
+false; ``battery_self_consumption`` (when a device has it) carries the setpoints' flag. A
+numeric point needs limits; one without gets its safe default and a report, except
 ``p_pv_limit_kw``, which is left out when it has no limits (a site without an inverter limit
 point; a curtailment request is then reported as ignored). A room with limits
 but missing from the setpoints gets its safe default too (so the PLC never keeps a stale value).
@@ -34,6 +35,8 @@ from prosumer_daemon.domain.plan import Setpoints
 from prosumer_daemon.errors import ConfigError, InputError
 
 HEARTBEAT_MOD = 2**32
+#: optional BOOL points written when a device has them (``Guard.switches``)
+SWITCHES = ("battery_self_consumption",)
 Value = float | bool | int
 
 
@@ -76,7 +79,9 @@ class Guard:
     def __init__(self, limits: Mapping[str, tuple[float, float]],
                  max_rate_per_cycle: Mapping[str, float] | None = None,
                  deadband: Mapping[str, float] | None = None,
-                 safe_defaults: Mapping[str, float] | None = None):
+                 safe_defaults: Mapping[str, float] | None = None,
+                 switches: frozenset[str] = frozenset()):
+        self.switches = frozenset(switches)  # optional BOOL points the devices have
         problems = []
         for p, (lo, hi) in limits.items():
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
@@ -145,6 +150,8 @@ class Guard:
             values["flex_target_enable"] = target is not None
             values["p_flex_target_kw"] = 0.0 if target is None else min(max(float(target), lo),
                                                                          hi)
+        if "battery_self_consumption" in self.switches:
+            values["battery_self_consumption"] = bool(setpoints.battery_self_consumption)
         hb = prev.get("heartbeat")
         ok = isinstance(hb, int | float) and not isinstance(hb, bool) and math.isfinite(hb)
         values["heartbeat"] = (int(hb) + 1) % HEARTBEAT_MOD if ok else 1
@@ -219,4 +226,5 @@ def guard_for(site: SiteParams, point_maps) -> Guard:
                 lo = lo if p.min is None else max(lo, p.min)
                 hi = hi if p.max is None else min(hi, p.max)
                 limits[name] = (lo, max(lo, hi))
-    return Guard(limits)
+    switches = frozenset(n for pm in point_maps for n in pm.points if n in SWITCHES)
+    return Guard(limits, switches=switches)

@@ -11,8 +11,10 @@ Flow (issue 3, DESIGN §7):
    field devices; the PLC programs fall back to local control when the lease runs out).
    ``mpc`` gets realistic forecasts (``forecasting.builder``: weather issued every 12 h with
    growing error, load and DHW persistence, PV regression), ``perfect`` the same MPC with the
-   true future of every input, ``baseline`` the paper's rule-based benchmark as the cycle's
-   controller. The fallback ladder is the cycle's. Reads only shipped data and the given configs.
+   true future of every input, ``baseline`` the paper's rule-based benchmark and
+   ``selfconsumption`` the same rules with the battery in the inverter's self-consumption mode,
+   each as the cycle's controller. The fallback ladder is the cycle's. Reads only shipped data
+   and the given configs.
 """
 
 from __future__ import annotations
@@ -64,7 +66,8 @@ from prosumer_daemon.simulation.testbed import (
 )
 from prosumer_daemon.simulation.twin import DigitalTwin, TwinCommand, TwinParams
 
-CONTROLLERS = ("mpc", "baseline", "perfect")
+CONTROLLERS = ("mpc", "baseline", "selfconsumption", "perfect")
+BASELINES = ("baseline", "selfconsumption")  # the two fixed rule-based baselines (DESIGN §7)
 
 
 @dataclass
@@ -155,8 +158,8 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
     (``FlexStage``) answers its requests. ``hist`` is filled as the historian would be."""
     historian = TwinHistorian(hist)
     fb = forecaster(name, site, scn, inputs, sessions, twin)
-    rules = RuleBasedController(site)
-    baseline = name == "baseline"
+    baseline = name in BASELINES
+    rules = RuleBasedController(site, self_consumption=name == "selfconsumption")
     controller = rules if baseline else MpcController(site)
     stage = None
     if dso is not None and not baseline:
@@ -168,7 +171,8 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
                   controller=controller, rules=rules, guard=ports.guard, routes=ports.routes,
                   envelope=stage, options=CycleOptions(site_id="virtual-site"),
                   logger=NullLog())
-    loop = ClosedLoop(site, twin, inputs, historian.write, ports.plant, baseline=baseline)
+    loop = ClosedLoop(site, twin, inputs, historian.write, ports.plant,
+                      baseline=name if baseline else "")
     first = twin.state()
     t0 = t_start
     try:
@@ -355,7 +359,7 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
         done[0] = 0
         t = time.perf_counter()
         dso = (EmulatedDso("virtual-site", flex_requests, random_dso)
-               if wants_flex and c != "baseline" else None)
+               if wants_flex and c not in BASELINES else None)
         out = run(c, dso, c)
         df, deps = out.table, out.departures
         k = kpis(df, rooms, QUARTER_HOUR.total_seconds() / 3600, deps)

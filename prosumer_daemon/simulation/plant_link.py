@@ -85,7 +85,8 @@ def command_from_values(values: Mapping[str, float | bool | int], rooms: Iterabl
         dhw_on=bool(values.get("dhw_on", False)), p_bat_kw=float(values.get("p_bat_kw", 0.0)),
         p_ev_kw=float(values.get("p_ev_kw", 0.0)),
         p_pv_limit_kw=None if pv is None else float(pv),
-        p_flex_target_kw=None if target is None else float(target))
+        p_flex_target_kw=None if target is None else float(target),
+        battery_self_consumption=bool(values.get("battery_self_consumption", False)))
 
 
 def command_from_points(values: Mapping[str, float | bool | int], rooms: Iterable[str],

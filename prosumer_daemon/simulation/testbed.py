@@ -181,11 +181,12 @@ class ClosedLoop:
 
     ``slot(t0, run_cycle)`` runs one quarter hour; ``run_cycle(t0)`` is the daemon's cycle
     (returns a ``CycleResult``, or None when no cycle ran — a killed process). ``baseline``:
-    the cycle's controller is the rule-based one (its level is reported as ``baseline``)."""
+    the name of the rule-based controller when it is the cycle's controller (its level is
+    reported under that name)."""
 
     def __init__(self, site: SiteParams, twin: DigitalTwin, inputs: pd.DataFrame,
                  sink: Callable[[list], None], devices: Sequence[PlantDevice],
-                 *, baseline: bool = False, keep_rows: bool = True):
+                 *, baseline: str = "", keep_rows: bool = True):
         self.site, self.twin, self.inputs, self.sink = site, twin, inputs, sink
         self.devices = list(devices)
         self.rooms = list(site.room_names)
@@ -251,7 +252,7 @@ class ClosedLoop:
         if self.keep_rows:
             level = "crash" if res is None else res.level
             if self.baseline and level == "mpc":
-                level = "baseline"
+                level = self.baseline
             rep = None if res is None else res.report
             row = step_row(t0, rec, cmd, self.inputs.loc[pd.Timestamp(t0)], level,
                            rep.wall_s if rep is not None else float("nan"),

@@ -490,3 +490,22 @@ def test_plans_stay_within_physical_limits(case):
     for _ in range(n_calls):  # some memory from earlier calls
         ctl.make_step(stt, fc)
     check_plan(SITE, ctl.make_step(stt, fc))
+
+
+def test_selfconsumption_baseline_stores_only_the_surplus_and_hands_the_battery_over():
+    """The second fixed baseline: the same rules, the battery in the inverter's self-consumption
+    mode — its plan charges only the PV surplus (all PV with the paper's rule), and the
+    setpoints hand the battery to the inverter."""
+    s = site()
+    st_ = state(s, t_room=LO, t_dhw=50.0, soc_bat=40.0)
+    paper = RuleBasedController(s).make_step(st_, sunny(pv_kw=-3.0, p_fix=0.4))
+    own = RuleBasedController(s, self_consumption=True).make_step(st_,
+                                                                   sunny(pv_kw=-3.0, p_fix=0.4))
+    assert not paper.setpoints.battery_self_consumption
+    assert own.setpoints.battery_self_consumption and own.controller == "selfconsumption"
+    loads = own.p_sh_kw + own.p_dhw_kw + own.p_ev_ch_kw + own.p_fix_kw
+    surplus = np.maximum(-(own.p_pv_kw + loads), 0.0)
+    np.testing.assert_allclose(own.p_bat_ch_kw, np.minimum(surplus, s.battery.p_ch_max_kw),
+                               atol=1e-6)
+    assert paper.p_bat_ch_kw[0] == pytest.approx(3.0)  # the paper's rule: all of the PV
+    assert own.p_bat_ch_kw[0] < paper.p_bat_ch_kw[0]  # the heat pumps take their share first

@@ -163,3 +163,13 @@ def test_grid_target_mode_points_carry_the_window_target():
     bad = g.apply(replace(sp(), p_flex_target_kw=math.nan))
     assert bad.values["flex_target_enable"] is False and "non-finite" in bad.adjustments[0]
     assert "p_flex_target_kw" not in guard().apply(sp()).values  # an inverter without the mode
+
+
+def test_the_self_consumption_switch_is_written_only_where_a_device_has_it():
+    from dataclasses import replace
+
+    on = replace(sp(), battery_self_consumption=True)
+    assert "battery_self_consumption" not in guard().apply(on).values
+    g = Guard(LIMITS, switches=frozenset({"battery_self_consumption"}))
+    assert g.apply(on).values["battery_self_consumption"] is True
+    assert g.apply(sp()).values["battery_self_consumption"] is False  # the MPC takes it back

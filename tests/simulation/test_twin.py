@@ -316,6 +316,27 @@ def test_battery_in_the_twin_clips_and_reports_delivered_power(exact):
     assert all(r.p_net_kw == pytest.approx(r.p_bat_kw + r.p_fix_kw) for r in recs)
 
 
+def test_self_consumption_mode_covers_the_demand_and_never_charges_from_the_grid(exact):
+    """The inverter's own mode: with a load and no PV the battery covers the load (net 0 while
+    it can) and never charges however the setpoint says; with a PV surplus it takes only the
+    surplus (no import for charging)."""
+    night = DigitalTwin(exact, START, synthetic(START, 1.0, p_fix_kw=0.8), seed=0,
+                        initial=replace(exact.initial, soc_bat_pct=60.0))
+    recs = [night.step(TwinCommand(p_bat_kw=5.0, battery_self_consumption=True))
+            for _ in range(4)]
+    for r in recs:
+        assert r.p_bat_kw == pytest.approx(-r.p_fix_kw, abs=1e-6)  # discharges to cover it
+        assert r.p_gtb_kw == pytest.approx(0.0, abs=1e-6)
+    noon = utc(2021, 11, 20, 11)
+    day = DigitalTwin(exact, noon, synthetic(noon, 1.0, ghi=600.0, p_fix_kw=0.2), seed=0,
+                      initial=replace(exact.initial, soc_bat_pct=30.0))
+    for _ in range(4):
+        r = day.step(TwinCommand(p_bat_kw=-5.0, battery_self_consumption=True))
+        assert r.p_pv_kw < -0.5 and r.p_bat_kw > 0  # charges from the surplus…
+        assert r.p_bat_kw <= -(r.p_pv_kw + r.p_fix_kw) + 1e-6  # …and only from it
+        assert r.p_gtb_kw == pytest.approx(0.0, abs=1e-6)
+
+
 @dataclass(frozen=True)
 class _Session:
     arrival_utc: datetime

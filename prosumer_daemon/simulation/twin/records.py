@@ -21,7 +21,10 @@ class TwinCommand:
     > 0 (the EV's is ignored while it is away); ``p_pv_limit_kw``: inverter AC limit [kW, ≥ 0]
     or None (no curtailment); ``p_flex_target_kw``: grid-target mode of the battery inverter
     during a DSO window — it then sets its power every sub-step so that SH + DHW + battery + EV +
-    PV equals the target as far as its limits allow, and ``p_bat_kw`` is ignored.
+    PV equals the target as far as its limits allow, and ``p_bat_kw`` is ignored;
+    ``battery_self_consumption``: the inverter's own self-consumption mode — every sub-step it
+    reads the meter (everything else: loads, heat pumps, EV, PV) and charges from the PV surplus
+    or discharges to cover the net demand, never from the grid; ``p_bat_kw`` is ignored.
     """
 
     phi_sh_kw: Mapping[str, float] = field(default_factory=dict)
@@ -30,6 +33,7 @@ class TwinCommand:
     p_ev_kw: float = 0.0
     p_pv_limit_kw: float | None = None
     p_flex_target_kw: float | None = None
+    battery_self_consumption: bool = False
 
 
 @dataclass(frozen=True)

@@ -377,13 +377,15 @@ class DigitalTwin:
                 p_ev = self._ev.advance(0.0, dt_h)
             p_avail = float(self._pv_avail[i])
             p_pv = -min(p_avail, limit)
-            if cmd.p_flex_target_kw is None:
-                p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
-            else:  # the inverter's grid-target loop, with its meter and dynamics
+            p_fix = float(self._p_fix[i])
+            if cmd.p_flex_target_kw is not None:  # the grid-target loop, meter and dynamics
                 p_bat = self._bat.advance(self._grid_target_power(
                     cmd.p_flex_target_kw, p_sh + p_dhw + p_ev + p_pv, k), dt_h)
+            elif cmd.battery_self_consumption:  # on the metered rest, never from the grid
+                p_bat = self._bat.advance(-(p_sh + p_dhw + p_ev + p_pv + p_fix), dt_h)
+            else:
+                p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
             self._p_bat_prev = p_bat
-            p_fix = float(self._p_fix[i])
             net = p_sh + p_dhw + p_bat + p_ev + p_pv + p_fix
             acc.add(phi, p_sh, phi_dhw, p_dhw, p_bat, p_ev, p_pv, p_avail, p_fix, net, t_amb,
                     v_mix)
