@@ -29,7 +29,7 @@ class ForecastSettingsModel(StrictModel):
     weather_sigma_t_c_per_sqrt_h: float = Field(0.4, ge=0)
     weather_sigma_ghi_rel_per_sqrt_h: float = Field(0.08, ge=0)
     weather_issue_every_h: float = Field(12.0, gt=0)
-    carbon: str = Field("perfect", pattern="^(perfect|noisy)$")
+    carbon: str = Field("perfect", pattern="^(perfect|noisy|history)$")
     carbon_sigma_rel_per_sqrt_h: float = Field(0.03, ge=0)
     load_tau_h: float = Field(1.5, gt=0)
 
