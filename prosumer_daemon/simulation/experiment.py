@@ -57,6 +57,11 @@ from prosumer_daemon.simulation.reference_data import (
     load_inputs,
 )
 from prosumer_daemon.simulation.scenario_config import Scenario
+from prosumer_daemon.simulation.scenario_data import (
+    load_scenario_inputs,
+    needed_range,
+    read_sessions,
+)
 from prosumer_daemon.simulation.testbed import (
     ClosedLoop,
     FieldFactory,
@@ -298,10 +303,16 @@ def prepare(scn: Scenario, site: SiteParams, twin_params: TwinParams,
     """Inputs, sessions, the twin at ``scn.start_utc`` after its history under the building's
     rule-based controller, the historian's view, and the identified site."""
     horizon = timedelta(minutes=sum(site.horizon.step_minutes))
-    first = max(DATA_START_UTC, scn.history_start_utc - timedelta(days=8))
-    inputs = load_inputs(first, scn.end_utc + horizon + timedelta(days=1))
-    sessions = load_ev_sessions(scn.history_start_utc - timedelta(days=2),
-                                scn.end_utc + horizon + timedelta(days=1))
+    if scn.data is not None:  # the scenario's own tables
+        first, last = needed_range(scn.history_start_utc, scn.end_utc, horizon)
+        inputs = load_scenario_inputs(scn.data, first, last)
+        sessions = ([] if scn.data.ev_sessions is None
+                    else read_sessions(scn.data.ev_sessions, scn.data.timezone))
+    else:
+        first = max(DATA_START_UTC, scn.history_start_utc - timedelta(days=8))
+        inputs = load_inputs(first, scn.end_utc + horizon + timedelta(days=1))
+        sessions = load_ev_sessions(scn.history_start_utc - timedelta(days=2),
+                                    scn.end_utc + horizon + timedelta(days=1))
     twin = DigitalTwin(twin_params, scn.history_start_utc, inputs, sessions, seed=scn.seed)
     index = pd.date_range(inputs.index[0], inputs.index[-1], freq=QUARTER_HOUR)
     hist = History(index)

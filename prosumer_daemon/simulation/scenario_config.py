@@ -19,6 +19,7 @@ from pydantic import Field, field_validator
 
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.forecasting.builder import ForecastSettings
+from prosumer_daemon.simulation.scenario_data import ScenarioData
 from prosumer_daemon.yamlconfig import StrictModel, load
 
 SHIPPED = Path(__file__).parent / "scenarios"
@@ -34,6 +35,26 @@ class ForecastSettingsModel(StrictModel):
     load_tau_h: float = Field(1.5, gt=0)
 
 
+class ScenarioDataModel(StrictModel):
+    """The scenario's own input tables (``scenario_data``); paths relative to the scenario."""
+
+    weather: str
+    carbon: str
+    load: str
+    hot_water: str
+    ev_sessions: str | None = None
+    timezone: str = "UTC"
+
+    @field_validator("timezone")
+    @classmethod
+    def _tz(cls, v: str) -> str:
+        try:
+            ZoneInfo(v)
+        except Exception as err:
+            raise ValueError(f"unknown time zone {v!r}") from err
+        return v
+
+
 class ScenarioModel(StrictModel):
     name: str
     description: str = ""
@@ -46,6 +67,8 @@ class ScenarioModel(StrictModel):
     seed: int = 0
     forecasts: ForecastSettingsModel = Field(default_factory=ForecastSettingsModel)
     identify: bool = True
+    data: ScenarioDataModel | None = Field(
+        None, description="own input tables; default: the shipped Nov–Dec 2021 reference data")
 
     @field_validator("timezone")
     @classmethod
@@ -70,6 +93,7 @@ class Scenario:
     seed: int
     forecasts: ForecastSettings
     identify: bool
+    data: ScenarioData | None = None  # None: the shipped reference data
 
     @property
     def days(self) -> float:
@@ -111,6 +135,15 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
     where = f"next to the scenario ({path.parent}) or in the working directory ({Path.cwd()})"
     problems += [doc.at((key,), f"file not found {where}")
                  for key, found in files.items() if found is None]
+    data = None
+    if m.data is not None:
+        tables = {key: _resolve(getattr(m.data, key), path.parent)
+                  for key in ("weather", "carbon", "load", "hot_water", "ev_sessions")
+                  if getattr(m.data, key) is not None}
+        problems += [doc.at(("data", key), f"file not found {where}")
+                     for key, found in tables.items() if found is None]
+        if all(v is not None for v in tables.values()):
+            data = ScenarioData(**tables, timezone=m.data.timezone)
     if problems:
         raise doc.error(SUBJECT, problems)
     start_utc = _local_midnight_utc(d0, m.timezone)
@@ -121,4 +154,5 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
         site_path=files["site"], twin_path=files["twin"],
         seed=m.seed if seed is None else seed,
         forecasts=ForecastSettings(**m.forecasts.model_dump()), identify=m.identify,
+        data=data,
     )
