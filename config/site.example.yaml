@@ -190,4 +190,3 @@ flex:                          # flexibility envelope and DSO requests (optional
                                # room at first; raised from measured delivery shortfalls
   plan_tolerance_share: 0.5    # plans hold a window within this share of its tolerance
   battery_reserve_kw: 1.5      # grid-target mode: battery power kept free both ways in windows
-  comfort_buffer_k: 0.3        # no room planned more than this cooler than without a request

@@ -317,8 +317,6 @@ class FlexConfig(StrictModel):
                                                  "must be in (0, 1]")] = 0.5
     battery_reserve_kw: Annotated[Num, require(lambda v: 0 <= v <= 10,
                                                "must be in [0, 10] kW")] = 1.5
-    comfort_buffer_k: Annotated[Num, require(lambda v: 0 <= v <= 5,
-                                             "must be in [0, 5] K")] = 0.3
 
 
 class SiteConfig(StrictModel):
@@ -518,8 +516,7 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         energy_margin_kwh=cfg.flex.energy_margin_kwh,
                         energy_margin_rel=cfg.flex.energy_margin_rel,
                         plan_tolerance_share=cfg.flex.plan_tolerance_share,
-                        battery_reserve_kw=cfg.flex.battery_reserve_kw,
-                        comfort_buffer_k=cfg.flex.comfort_buffer_k),
+                        battery_reserve_kw=cfg.flex.battery_reserve_kw),
     )
 
 

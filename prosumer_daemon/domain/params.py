@@ -192,9 +192,6 @@ class FlexParams:
     ``battery_reserve_kw``: with ``grid_target_mode``, the battery power a plan keeps free in each
     direction on window steps (and the energy bounds on every step), so the inverter's loop can
     absorb what the other assets do differently from the plan within a quarter hour.
-    ``comfort_buffer_k``: a request may not plan any room more than this much cooler than the
-    plan without it (nor may the energy bounds): the room's buffer above its band stays for what
-    the plan does not foresee (a window opened, a forecast error).
     """
 
     rho_h: float = 6.0
@@ -209,7 +206,6 @@ class FlexParams:
     energy_margin_rel: float = 0.1
     plan_tolerance_share: float = 0.5
     battery_reserve_kw: float = 1.5
-    comfort_buffer_k: float = 0.3
 
 
 @dataclass(frozen=True)

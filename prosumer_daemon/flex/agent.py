@@ -6,8 +6,7 @@ envelope and registers it with the ``FlexService``; the service calls back ``_ve
 request that passes the envelope check: one verification solve with the request **and every
 request accepted so far** held hard within ``plan_tolerance_share`` of the tolerance, refused if
 the building cannot hold them all or if a room (the tank) would lose more than
-``MAX_ROOM_EXTRA_KH`` (``MAX_TANK_EXTRA_KH``) of planned comfort against the plan without it, or
-if a room would be planned more than ``flex.comfort_buffer_k`` cooler than without it.
+``MAX_ROOM_EXTRA_KH`` (``MAX_TANK_EXTRA_KH``) of planned comfort against the plan without it.
 An accepted request's verification plan is the plan the next request is compared with and the
 plan the cycle executes (``verified_plan``): no second solve. The energy bounds keep to the same
 comfort allowance, so the envelope promises only what this check can accept. Pure: no IO, no
@@ -20,7 +19,7 @@ import time
 import uuid
 from collections import deque
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import datetime
 
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.domain.plan import Plan
@@ -105,12 +104,6 @@ class FlexAgent:
                                    accepted=self.windows())
         except SolveError as err:
             return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}", None
-        cooler = _cooler_k(plan, self._plan)
-        buffer = self.site.flex.comfort_buffer_k
-        for name, dk in cooler.items():
-            if dk > buffer + 1e-6:
-                return (f"room {name} would be planned {dk:.2f} K cooler than without it "
-                        f"(at most {buffer:g} K)"), plan
         with_req, without = plan.deficit_kh(), self._plan.deficit_kh()
         for name, kh in with_req.items():
             extra = kh - without[name]
@@ -134,20 +127,3 @@ class FlexAgent:
             self._plan = self.verified_plan = plan
             self.accepted_at.append(time.perf_counter())
         return problem
-
-
-def _cooler_k(plan: Plan, reference: Plan) -> dict[str, float]:
-    """Per room, how much cooler ``plan`` is than ``reference`` at worst [K] over the boundaries
-    both cover (the same start; the grids may differ: compared on common boundary times)."""
-    ends_a = {t: i for i, t in enumerate(_boundaries(plan))}
-    common = [(ends_a[t], j) for j, t in enumerate(_boundaries(reference)) if t in ends_a]
-    out = {}
-    for r, t in plan.t_room_c.items():
-        ref = reference.t_room_c[r]
-        out[r] = max((float(ref[j] - t[i]) for i, j in common), default=0.0)
-    return out
-
-
-def _boundaries(plan: Plan) -> list:
-    starts = list(plan.starts_utc)
-    return [*starts, starts[-1] + timedelta(hours=float(plan.dt_h[-1]))]

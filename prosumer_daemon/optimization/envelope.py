@@ -69,11 +69,8 @@ class _Bound:
         self.cap_rooms = cp.Parameter(len(site.rooms), nonneg=True, name="deficit_cap_rooms")
         self.cap_tank = cp.Parameter(nonneg=True, name="deficit_cap_tank")
         dtw = np.broadcast_to(grid.dt_h, (len(site.rooms), grid.n))
-        # and no room cooler than the plan by more than ``flex.comfort_buffer_k``
-        self.t_floor = cp.Parameter((len(site.rooms), grid.n), name="t_room_floor")
         comfort = [cp.sum(cp.multiply(ocp.rooms.pen_lo.slack, dtw), axis=1) <= self.cap_rooms,
-                   cp.sum(cp.multiply(ocp.dhw.pen_lo.slack, grid.dt_h)) <= self.cap_tank,
-                   ocp.rooms.t[:, 1:] >= self.t_floor]
+                   cp.sum(cp.multiply(ocp.dhw.pen_lo.slack, grid.dt_h)) <= self.cap_tank]
         self.u = (ocp.rooms.p_sh + ocp.dhw.p + ocp.bat.p_ch + ocp.bat.p_ds + ocp.ev.p_ch
                   + ocp.ev.p_ds)
         t_h = grid.boundary_h[:-1]
@@ -127,12 +124,9 @@ class EnvelopeProblems:
         deficit = plan.deficit_kh()
         room_kh, tank_kh = self.comfort_allowance_kh
         caps = np.array([deficit[r.name] for r in self.site.rooms]) + min(room_kh, 1e6)
-        floor = np.array([plan.t_room_c[r.name][1:] for r in self.site.rooms]) \
-            - self.site.flex.comfort_buffer_k
         for b in (self.up_bound, self.down_bound):
             b.cap_rooms.value = caps
             b.cap_tank.value = deficit["dhw"] + min(tank_kh, 1e6)
-            b.t_floor.value = floor
         limit = self.site.solver.time_limit_s
         later = self._pool.submit(self.down_bound.solve, x, limit)  # E↓ beside E↑
         try:

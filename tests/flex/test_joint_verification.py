@@ -119,24 +119,3 @@ def test_one_after_the_other_gets_the_same_answers(setup):
     second = stage.agent.service.request(FlexRequest.model_validate(_msg(env, b)), T0)
     assert first.result == "ACCEPTED" and second.result == "REJECTED"
     assert second.reason_code == "LOCAL_CONSTRAINT"
-
-
-def test_a_request_may_not_spend_a_rooms_comfort_buffer(setup):
-    """A request that has the heat pumps idle for hours plans the rooms cooler than without it:
-    within ``comfort_buffer_k`` it is accepted, beyond it refused with the room named."""
-    site, fc, state = setup
-    start = T0 + 8 * Q
-    window = (start, start + 16 * Q)
-    plans = {}
-    for buffer in (0.0, 5.0):
-        s = replace(site, flex=replace(site.flex, comfort_buffer_k=buffer))
-        mpc = MpcController(s)
-        stage = FlexStage(s, mpc, None, site_id="s")
-        plan = mpc.make_step(state, fc)
-        stage.agent.publish_envelope(state, fc, plan)
-        plans[buffer] = stage.agent.verification(*window, -3.0, 0.25)
-    problem, held = plans[5.0]
-    assert held is not None
-    problem0, _ = plans[0.0]
-    assert problem0 is not None and "cooler than without it" in problem0
-    assert problem is None or "cooler" not in problem
