@@ -72,7 +72,7 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
 
 # What adapters (all of them, adapters/sim included) may import from prosumer_daemon.
 ADAPTERS_MAY_IMPORT = (CORE, f"{CORE}.ports", f"{CORE}.domain", f"{CORE}.errors",
-                       f"{CORE}.yamlconfig", f"{CORE}.flex.messages")
+                       f"{CORE}.yamlconfig", f"{CORE}.flex.messages", f"{CORE}.flex.wire")
 
 # The layers that may import adapters (the composition root and the pre-flight check).
 MAY_IMPORT_ADAPTERS = frozenset({"app"})

@@ -46,7 +46,8 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from adapters.dso.auth import Token, TokenStore
 from adapters.dso.http_channel import Busy, HttpChannel
 from prosumer_daemon.errors import InputError
-from prosumer_daemon.flex.messages import FlexRequest, FlexRequestRevocation, parse_message
+from prosumer_daemon.flex.messages import FlexRequest, FlexRequestRevocation
+from prosumer_daemon.flex.wire import parse_message
 
 __all__ = ["HttpChannel", "InProcessServer", "create_app", "serve", "serve_in_loop", "stop"]
 log = logging.getLogger(__name__)

@@ -47,8 +47,8 @@ from prosumer_daemon.flex.messages import (
     FlexRequestRevocation,
     UtcDatetime,
     cut_reason,
-    parse_message,
 )
+from prosumer_daemon.flex.wire import parse_message
 
 TOL_KW = 1e-6  # slack on band edges for powers rounded in JSON
 MARGIN_MEMORY = 20  # settled requests the learned energy margin looks back on

@@ -7,7 +7,7 @@ from typer.testing import CliRunner
 
 from prosumer_daemon.cli import app
 from prosumer_daemon.flex.bands import Bands, duration_steps
-from prosumer_daemon.flex.messages import parse_message
+from prosumer_daemon.flex.wire import parse_message
 
 
 def test_envelope_json_and_png(tmp_path):

@@ -19,11 +19,8 @@ from prosumer_daemon.flex.messages import (
     FlexRequest,
     FlexRequestResponse,
     FlexRequestRevocation,
-    export_schema,
-    message_schema,
-    parse_message,
-    schema_text,
 )
+from prosumer_daemon.flex.wire import export_schema, message_schema, parse_message, schema_text
 
 T0 = datetime(2025, 1, 15, tzinfo=UTC)
 MODELS = {m.__name__: m for m in (FlexEnvelope, FlexRequest, FlexRequestResponse,

@@ -23,8 +23,9 @@ from adapters.dso.auth import TokenStore
 from adapters.dso.files import FileChannel
 from adapters.dso.http_api import HttpChannel, create_app
 from prosumer_daemon.errors import InputError
-from prosumer_daemon.flex.messages import FlexActivationStatus, FlexRequestResponse, parse_message
+from prosumer_daemon.flex.messages import FlexActivationStatus, FlexRequestResponse
 from prosumer_daemon.flex.pump import publish_envelope, pump
+from prosumer_daemon.flex.wire import parse_message
 from tests.support.factories import FLEX_SITE as SITE
 from tests.support.factories import FLEX_T0 as T0
 from tests.support.factories import make_envelope, make_service, req, revocation
