@@ -143,7 +143,7 @@ def envelope(
     widest = max(range(env.n), key=lambda i: len(env.bands.bands[i]))
     typer.echo(f"envelope {m.envelope_id} from {m.valid_from.isoformat()}: {env.n} × 15 min, "
                f"bounds at 24 h {env.lower_kwh[-1]:.1f} … {env.upper_kwh[-1]:.1f} kWh "
-               f"(baseline {env.baseline_cum_kwh[-1]:.1f} kWh), power "
+               f"(baseline {env.committed_cum_kwh[-1]:.1f} kWh), power "
                f"{np.min(env.p_min_kw):.1f} … {np.max(env.p_max_kw):.1f} kW, "
                f"longest hold {len(env.bands.bands[widest]) * 0.25:g} h from step {widest}"
                + (", bounds clamped at the baseline" if m.bounds_clamped.clamped else ""))

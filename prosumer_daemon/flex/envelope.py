@@ -33,12 +33,12 @@ class Envelope:
     message: FlexEnvelope
     bands: Bands
     t0_utc: datetime
-    baseline_kw: np.ndarray
+    committed_kw: np.ndarray  # the message's ``baseline_kw``: the plan's power
     p_min_kw: np.ndarray
     p_max_kw: np.ndarray
     upper_kwh: np.ndarray
     lower_kwh: np.ndarray
-    baseline_cum_kwh: np.ndarray
+    committed_cum_kwh: np.ndarray
     ci_g_per_kwh: np.ndarray | None = None  # the planned carbon intensity per quarter hour
 
     @property
@@ -51,7 +51,7 @@ class Envelope:
 
     @property
     def n(self) -> int:
-        return len(self.baseline_kw)
+        return len(self.committed_kw)
 
     def index_of(self, t: datetime) -> int | None:
         """Boundary index of ``t`` on the 15-min grid, or None if not on it / outside."""
@@ -85,7 +85,7 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBou
     fine_h = np.arange(n + 1) * 0.25
     upper = interpolate_cumulative(bounds.boundary_h, bounds.upper_kwh, fine_h)
     lower = interpolate_cumulative(bounds.boundary_h, bounds.lower_kwh, fine_h)
-    base_cum = interpolate_cumulative(bounds.boundary_h, bounds.baseline_cum_kwh, fine_h)
+    base_cum = interpolate_cumulative(bounds.boundary_h, bounds.committed_cum_kwh, fine_h)
     upper[0] = lower[0] = base_cum[0] = 0.0
     dt = np.full(n, 0.25)
     baseline = np.diff(base_cum) / dt
@@ -123,8 +123,8 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBou
         accepted_requests=list(accepted),
     )
     ci = _quarter_hours(np.asarray(fc.ci_g_per_kwh, float), fc.dt_base_min, n)
-    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=baseline, p_min_kw=p_min,
-                    p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base_cum,
+    return Envelope(message=msg, bands=bands, t0_utc=t0, committed_kw=baseline, p_min_kw=p_min,
+                    p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, committed_cum_kwh=base_cum,
                     ci_g_per_kwh=ci)
 
 

@@ -70,7 +70,7 @@ class Commitment:
 
     request: FlexRequest
     tolerance_kw: float
-    baseline_kw: np.ndarray  # committed per 15 min over window + rebound horizon
+    committed_kw: np.ndarray  # committed per 15 min over window + rebound (state: baseline_kw)
     envelope_id: uuid.UUID
     state: ActivationState = S.SCHEDULED
     measured: dict[datetime, float] = field(default_factory=dict)
@@ -239,7 +239,7 @@ class FlexService:
                                    self._feasible(env, i, n_steps, p))
         rebound = int(round(self.flex.rebound_horizon_h * 4))
         k_end = min(j + rebound, env.n)
-        committed = env.baseline_kw[i:k_end]
+        committed = env.committed_kw[i:k_end]
         ci = None if env.ci_g_per_kwh is None else env.ci_g_per_kwh[i:k_end].copy()
         self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id,
                                                       ci_g_per_kwh=ci)
@@ -343,7 +343,7 @@ class FlexService:
         p, tol = c.request.power_kw, c.tolerance_kw
         n_win = int(round((c.end - c.start) / QUARTER_HOUR))
         intervals, rebound = [], []
-        for k, base in enumerate(c.baseline_kw):
+        for k, base in enumerate(c.committed_kw):
             t = c.start + k * QUARTER_HOUR
             meas = c.measured.get(t)
             quality = "DIRECT_READ" if meas is not None else "MISSING"
@@ -390,7 +390,7 @@ class FlexService:
             "commitments": [{
                 "request": c.request.model_dump(mode="json"),
                 "tolerance_kw": float(c.tolerance_kw),
-                "baseline_kw": [float(v) for v in c.baseline_kw],
+                "baseline_kw": [float(v) for v in c.committed_kw],
                 "envelope_id": str(c.envelope_id),
                 "state": str(c.state),
                 "measured": [[iso_utc(t), float(v)] for t, v in sorted(c.measured.items())],
@@ -472,7 +472,7 @@ class FlexService:
                 measured[t] = float(v)
             commitments[req.request_id] = Commitment(
                 request=req, tolerance_kw=float(entry.tolerance_kw),
-                baseline_kw=np.array(entry.baseline_kw, dtype=float),
+                committed_kw=np.array(entry.baseline_kw, dtype=float),
                 envelope_id=entry.envelope_id, state=S(entry.state), measured=measured,
                 reported=entry.reported, abort_reason=entry.abort_reason,
                 ci_g_per_kwh=(None if entry.ci_g_per_kwh is None

@@ -42,7 +42,7 @@ class SolvedBounds:
     boundary_h: np.ndarray
     upper_kwh: np.ndarray
     lower_kwh: np.ndarray
-    baseline_cum_kwh: np.ndarray
+    committed_cum_kwh: np.ndarray  # the plan's cumulative energy (what is committed)
     p_up_kw: np.ndarray
     p_down_kw: np.ndarray
     p_min_kw: np.ndarray
@@ -152,6 +152,6 @@ class EnvelopeProblems:
         p_min = -s.battery.p_ds_max_kw - ev.p_ds_max_kw * x.ev_avail + x.p_pv_hat_kw
         return SolvedBounds(
             boundary_h=self.grid.boundary_h, upper_kwh=upper, lower_kwh=lower,
-            baseline_cum_kwh=base, p_up_kw=p_up, p_down_kw=p_down, p_min_kw=p_min,
+            committed_cum_kwh=base, p_up_kw=p_up, p_down_kw=p_down, p_min_kw=p_min,
             p_max_kw=p_max, clamped_upper=up_bad, clamped_lower=lo_bad,
             solve_s=time.perf_counter() - t, raw_upper_kwh=raw_upper, raw_lower_kwh=raw_lower)

@@ -123,4 +123,4 @@ class FlexStage:
                       "valid_from": msg.get("valid_from"), "valid_until": msg.get("valid_until"),
                       "upper_kwh_end": float(env.upper_kwh[-1]),
                       "lower_kwh_end": float(env.lower_kwh[-1]),
-                      "baseline_kwh_end": float(env.baseline_cum_kwh[-1])}
+                      "baseline_kwh_end": float(env.committed_cum_kwh[-1])}

@@ -220,7 +220,7 @@ def flex_kpis(dso: EmulatedDso, service: FlexService, site: SiteParams, df: pd.D
                 "intervals": int(len(err)),
                 "requested_kwh": float(r.power_kw * len(w) * 0.25),
                 "delivered_kwh": float(w["p_flex_kw"].sum() * 0.25),
-                "baseline_kwh": float(np.sum(c.baseline_kw[: len(w)]) * 0.25),
+                "baseline_kwh": float(np.sum(c.committed_kw[: len(w)]) * 0.25),
                 "comfort_during_kh": {rm: _below(w, rm) for rm in rooms},
                 "comfort_after_kh": {rm: _below(df[after], rm) for rm in rooms},
                 "t_dhw_min_during_c": float(w["t_dhw_c"].min()) if len(w) else None,
@@ -228,7 +228,7 @@ def flex_kpis(dso: EmulatedDso, service: FlexService, site: SiteParams, df: pd.D
                 "end_states": _end_states(df, r.end_utc, rooms),
                 "import_peak_after_kw": float(df[after]["p_gtb_kw"].max()) if after.any()
                 else None,
-                "baseline_import_peak_after_kw": _peak_after(c.baseline_kw[len(w):],
+                "baseline_import_peak_after_kw": _peak_after(c.committed_kw[len(w):],
                                                              df[after]["p_fix_kw"]),
             })
             lost = {rm: e["comfort_during_kh"][rm] + e["comfort_after_kh"][rm] for rm in rooms}

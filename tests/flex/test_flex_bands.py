@@ -227,7 +227,7 @@ def test_envelope_keeps_the_margins_back_and_never_passes_the_baseline():
                                         energy_margin_rel=0.0))
     raw = build_envelope(none, "s", plan, bounds, fc, 1)
     kept = build_envelope(site, "s", plan, bounds, fc, 1, energy_margin_rel=0.3)
-    base = raw.baseline_cum_kwh
+    base = raw.committed_cum_kwh
     room_up, room_lo = raw.upper_kwh - base, base - raw.lower_kwh
     want_up = np.maximum(base + room_up * 0.7 - site.flex.energy_margin_kwh, base)
     want_up[0] = 0.0
@@ -236,6 +236,6 @@ def test_envelope_keeps_the_margins_back_and_never_passes_the_baseline():
     want_lo[0] = 0.0
     np.testing.assert_allclose(kept.lower_kwh, want_lo, atol=1e-9)
     m = site.flex.power_margin_kw
-    assert np.all(kept.p_max_kw <= np.maximum(raw.p_max_kw - m, raw.baseline_kw) + 1e-9)
-    assert np.all(kept.p_min_kw >= np.minimum(raw.p_min_kw + m, raw.baseline_kw) - 1e-9)
+    assert np.all(kept.p_max_kw <= np.maximum(raw.p_max_kw - m, raw.committed_kw) + 1e-9)
+    assert np.all(kept.p_min_kw >= np.minimum(raw.p_min_kw + m, raw.committed_kw) - 1e-9)
     assert np.all(kept.lower_kwh <= base + 1e-9) and np.all(base <= kept.upper_kwh + 1e-9)

@@ -167,7 +167,7 @@ def test_delivery_report_carries_the_emission_cost_of_the_delivery():
     rid = uuid.uuid4()
     svc.handle(req(start_h=1.0, hours=1.0, rid=rid), T0)
     start = T0 + timedelta(hours=1)
-    base = np.asarray(svc.commitments[rid].baseline_kw)
+    base = np.asarray(svc.commitments[rid].committed_kw)
     rows = len(base)  # window + the rebound that fits the envelope
     for k in range(rows):
         t = start + k * timedelta(minutes=15)
@@ -187,7 +187,7 @@ def test_a_shortfall_raises_the_energy_margin_and_a_clean_delivery_keeps_the_pri
     rid = uuid.uuid4()
     svc.handle(req(start_h=1.0, hours=1.0, rid=rid, tolerance_kw=0.3), T0)
     start = T0 + timedelta(hours=1)
-    base = svc.commitments[rid].baseline_kw
+    base = svc.commitments[rid].committed_kw
     for k in range(len(base)):  # asked 0 kW (1 kW below the baseline); held 0.8 kW throughout
         t = start + k * timedelta(minutes=15)
         svc.record(t, 0.8 if k < 4 else float(base[k]), t + timedelta(minutes=15))

@@ -110,7 +110,7 @@ def test_round_trip_keeps_windows_answers_sequence_and_settlement(busy):
         exclude={"message_id"}) for s in (svc, restored)]
     assert reports[0] == reports[1] and len(reports[0]["intervals"]) == 4
     # … and the started one finishes and settles the same way on both
-    assert isinstance(restored.commitments[ids["D"]].baseline_kw, np.ndarray)
+    assert isinstance(restored.commitments[ids["D"]].committed_kw, np.ndarray)
     for s in (svc, restored):
         s.drain()
         for k in range(2, 12):

@@ -99,7 +99,7 @@ def test_energy_bounds_contain_the_mpc_trajectory(hour, t_room, t_dhw, soc_bat, 
     plan = ctl.make_step(st_, fc)
     assert env.is_dpp()
     b = env.bounds(prepare_inputs(s, ctl.grid, st_, fc), plan)
-    raw_up, raw_lo, base = b.raw_upper_kwh, b.raw_lower_kwh, b.baseline_cum_kwh
+    raw_up, raw_lo, base = b.raw_upper_kwh, b.raw_lower_kwh, b.committed_cum_kwh
     assert np.all(raw_lo <= raw_up + 1e-6)
     crossed_up = set(np.flatnonzero(raw_up < base - 1e-6).tolist())
     crossed_lo = set(np.flatnonzero(raw_lo > base + 1e-6).tolist())
@@ -124,8 +124,8 @@ def test_bounds_that_cannot_contain_a_baseline_say_so():
     plan = ctl.make_step(st_, fc)
     fake = dreplace(plan, p_gtb_kw=plan.p_gtb_kw + 20.0)  # P = import + export − fixed load
     b = env.bounds(prepare_inputs(s, ctl.grid, st_, fc), fake)
-    assert np.all(b.raw_upper_kwh[1:] < b.baseline_cum_kwh[1:])
-    assert b.clamped and list(b.clamped_upper) == list(range(1, len(b.baseline_cum_kwh)))
+    assert np.all(b.raw_upper_kwh[1:] < b.committed_cum_kwh[1:])
+    assert b.clamped and list(b.clamped_upper) == list(range(1, len(b.committed_cum_kwh)))
 
 
 def test_setpoints_carry_the_target_inside_a_window():

@@ -125,8 +125,8 @@ def make_envelope(t0=FLEX_T0, p_min=-10.0, p_max=10.0, flex_kwh=6.0) -> Envelope
         baseline_kw=[1.0] * n, energy_bounds={"upper_kwh": list(upper), "lower_kwh": list(lower)},
         power_limits_kw={"min": list(pmin), "max": list(pmax)},
         bands=[[tuple(b) for b in row] for row in bands.bands])
-    return Envelope(message=msg, bands=bands, t0_utc=t0, baseline_kw=np.ones(n), p_min_kw=pmin,
-                    p_max_kw=pmax, upper_kwh=upper, lower_kwh=lower, baseline_cum_kwh=base)
+    return Envelope(message=msg, bands=bands, t0_utc=t0, committed_kw=np.ones(n), p_min_kw=pmin,
+                    p_max_kw=pmax, upper_kwh=upper, lower_kwh=lower, committed_cum_kwh=base)
 
 
 def req(start_h=6.5, hours=2.0, power=0.0, rid=None, revision=1, **kw) -> dict:
