@@ -35,6 +35,14 @@ class ForecastSettingsModel(StrictModel):
     load_tau_h: float = Field(1.5, gt=0)
 
 
+def _time_zone(v: str) -> str:
+    try:
+        ZoneInfo(v)
+    except Exception as err:
+        raise ValueError(f"unknown time zone {v!r}") from err
+    return v
+
+
 class ScenarioDataModel(StrictModel):
     """The scenario's own input tables (``scenario_data``); paths relative to the scenario."""
 
@@ -48,11 +56,7 @@ class ScenarioDataModel(StrictModel):
     @field_validator("timezone")
     @classmethod
     def _tz(cls, v: str) -> str:
-        try:
-            ZoneInfo(v)
-        except Exception as err:
-            raise ValueError(f"unknown time zone {v!r}") from err
-        return v
+        return _time_zone(v)
 
 
 class ScenarioModel(StrictModel):
@@ -73,11 +77,7 @@ class ScenarioModel(StrictModel):
     @field_validator("timezone")
     @classmethod
     def _tz(cls, v: str) -> str:
-        try:
-            ZoneInfo(v)
-        except Exception as err:
-            raise ValueError(f"unknown time zone {v!r}") from err
-        return v
+        return _time_zone(v)
 
 
 @dataclass(frozen=True)
