@@ -47,8 +47,7 @@ class MemoryDevice:
         return int(v) if p.is_integer and p.scale == 1 and p.offset == 0 else v
 
     def _initial(self, name: str):
-        p = self.map.points[name]
-        return False if p.type == "BOOL" else self._stored(name, 0.0 if not p.is_integer else 0)
+        return self._stored(name, 0)
 
     async def read(self, points: Sequence[str]) -> dict[str, PointStatus]:
         self._connected = True  # as the real adapters: connect on demand

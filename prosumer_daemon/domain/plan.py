@@ -115,20 +115,28 @@ class Plan:
         out["dhw"] = float(np.sum(np.maximum(self.t_dhw_lo_c[1:] - self.t_dhw_c[1:], 0.0) * dt))
         return out
 
+    def step_covering(self, t: datetime) -> tuple[int, datetime, datetime] | None:
+        """(index, start, end) of the step that covers ``t``; None outside the plan."""
+        for k, start in enumerate(self.starts_utc):
+            end = start + timedelta(hours=float(self.dt_h[k]))
+            if start <= t < end:
+                return k, start, end
+        return None
+
     def step_at(self, t0: datetime) -> Setpoints | None:
         """The step covering ``t0`` as setpoints, valid to the step's end (the fallback
         ladder's "previous plan" level); None when the plan does not cover ``t0``."""
-        for k, start in enumerate(self.starts_utc):
-            end = start + timedelta(hours=float(self.dt_h[k]))
-            if start <= t0 < end:
-                return Setpoints(
-                    phi_sh_kw={r: float(v[k]) for r, v in self.phi_sh_kw.items()},
-                    p_sh_kw=float(self.p_sh_kw[k]), dhw_on=bool(self.z_dhw[k] >= 0.5),
-                    p_dhw_kw=float(self.p_dhw_kw[k]),
-                    p_bat_kw=float(self.p_bat_ch_kw[k] + self.p_bat_ds_kw[k]),
-                    p_ev_kw=float(self.p_ev_ch_kw[k] + self.p_ev_ds_kw[k]),
-                    p_pv_limit_kw=None, valid_from_utc=t0, valid_until_utc=end)
-        return None
+        hit = self.step_covering(t0)
+        if hit is None:
+            return None
+        k, _, end = hit
+        return Setpoints(
+            phi_sh_kw={r: float(v[k]) for r, v in self.phi_sh_kw.items()},
+            p_sh_kw=float(self.p_sh_kw[k]), dhw_on=bool(self.z_dhw[k] >= 0.5),
+            p_dhw_kw=float(self.p_dhw_kw[k]),
+            p_bat_kw=float(self.p_bat_ch_kw[k] + self.p_bat_ds_kw[k]),
+            p_ev_kw=float(self.p_ev_ch_kw[k] + self.p_ev_ds_kw[k]),
+            p_pv_limit_kw=None, valid_from_utc=t0, valid_until_utc=end)
 
     def to_json_dict(self) -> dict:
         """The JSON view of ``prosumer-daemon plan`` (keys fixed by issue 2)."""

@@ -5,7 +5,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 import numpy as np
@@ -175,12 +175,12 @@ def predicted_at(plan: Plan, t0_utc: datetime, signal: str, room: str | None = N
     """The plan's predicted value of a state at ``t0_utc`` (linear within a step), or None when
     ``t0_utc`` lies outside the plan. ``signal``: t_room_c (with ``room``), t_dhw_c,
     soc_bat_pct, soc_ev_pct or ev_connected (per step)."""
-    for k, start in enumerate(plan.starts_utc):
-        end = start + timedelta(hours=float(plan.dt_h[k]))
-        if start <= t0_utc < end:
-            if signal == "ev_connected":
-                return float(plan.ev_connected[k])
-            arr = plan.t_room_c[room] if signal == "t_room_c" else getattr(plan, signal)
-            w = (t0_utc - start) / (end - start)
-            return float((1 - w) * arr[k] + w * arr[k + 1])
-    return None
+    hit = plan.step_covering(t0_utc)
+    if hit is None:
+        return None
+    k, start, end = hit
+    if signal == "ev_connected":
+        return float(plan.ev_connected[k])
+    arr = plan.t_room_c[room] if signal == "t_room_c" else getattr(plan, signal)
+    w = (t0_utc - start) / (end - start)
+    return float((1 - w) * arr[k] + w * arr[k + 1])

@@ -5,11 +5,10 @@
   measurements are stamped at the measuring time; a 15-min step's means and totals (load, PV,
   DHW draw) at the step's **start** (as the virtual experiment's ``History``).
   ``t_dhw_c`` is the tank's *mean* temperature (the controller's state).
-* ``in_control`` / ``command_from_values`` / ``command_from_points``: the values the PLC and
+* ``in_control`` / ``command_from_values``: the values the PLC and
   inverter hold → the ``TwinCommand`` the plant executes — unless the PLC's own safety logic
   (DESIGN §6) ignores the supervisor: the heartbeat did not move or the lease
   (``valid_until_epoch_s``) has run out.
-* ``setpoints_from_command``: the executed command as ``Setpoints`` (for the per-step table).
 * ``DepartureTracker``: EV departures with the reachability rule of the virtual experiment.
 No IO, no adapters.
 """
@@ -18,12 +17,11 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime
 
 import numpy as np
 
 from prosumer_daemon.domain.params import SiteParams
-from prosumer_daemon.domain.plan import Setpoints
 from prosumer_daemon.simulation.kpis import EvDeparture
 from prosumer_daemon.simulation.twin import StepRecord, TwinCommand, TwinMeasurement
 
@@ -87,24 +85,6 @@ def command_from_values(values: Mapping[str, float | bool | int], rooms: Iterabl
         p_pv_limit_kw=None if pv is None else float(pv),
         p_flex_target_kw=None if target is None else float(target),
         battery_self_consumption=bool(values.get("battery_self_consumption", False)))
-
-
-def command_from_points(values: Mapping[str, float | bool | int], rooms: Iterable[str],
-                        now_utc: datetime, previous_heartbeat: int | None,
-                        p_pv_max_kw: float | None = None) -> TwinCommand | None:
-    """One device's point values → TwinCommand; None when the PLC would use local control
-    (``in_control`` is false)."""
-    if not in_control(values, now_utc, previous_heartbeat):
-        return None
-    return command_from_values(values, rooms, p_pv_max_kw)
-
-
-def setpoints_from_command(cmd: TwinCommand, t0_utc: datetime, p_sh_kw: float = 0.0,
-                           p_dhw_kw: float = 0.0) -> Setpoints:
-    return Setpoints(phi_sh_kw=dict(cmd.phi_sh_kw), p_sh_kw=p_sh_kw, dhw_on=cmd.dhw_on,
-                     p_dhw_kw=p_dhw_kw, p_bat_kw=cmd.p_bat_kw, p_ev_kw=cmd.p_ev_kw,
-                     p_pv_limit_kw=cmd.p_pv_limit_kw, valid_from_utc=t0_utc,
-                     valid_until_utc=t0_utc + timedelta(minutes=15))
 
 
 @dataclass
