@@ -15,9 +15,9 @@ $(BIN)/.installed: pyproject.toml
 run: $(BIN)/.installed
 	$(BIN)/prosumer-daemon demo --days 1 --out demo-output
 
-## run the test suite (the command CI runs)
+## run the test suite (the command CI runs): two workers, PostgreSQL cases on one of them
 test: $(BIN)/.installed
-	$(BIN)/pytest
+	$(BIN)/pytest -n 2 --dist loadgroup
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

@@ -77,8 +77,12 @@ def identify_from_csv(history_csv: str | Path, mapping_yaml: str | Path) -> dict
 def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *,
              start=None, days: int | None = None, seed: int | None = None,
              flex_requests: tuple = (), dso_random: int = 0, dso_boundary: bool = False,
-             grid_target: bool | None = None, progress=None) -> dict:
+             grid_target: bool | None = None, oracle: tuple[str, ...] | None = None,
+             forecast_settings: dict | None = None, progress=None) -> dict:
     """Run the virtual experiment and write kpis.json, timeseries.csv and figures.
+
+    ``oracle`` (the realistic MPC's forecasts taken from the truth) and ``forecast_settings``
+    (``ForecastSettings`` fields) override the scenario's, for ablations.
 
     One controller: files in ``out_dir``; several (``--compare``): ``out_dir/<controller>/`` plus
     ``comparison.json``. Returns the comparison document.
@@ -91,7 +95,9 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
     from prosumer_daemon.simulation.scenario_config import load_scenario
     from prosumer_daemon.simulation.twin import load_twin_config
 
-    scn = load_scenario(scenario, start=start, days=days, seed=seed)
+    scn = load_scenario(scenario, start=start, days=days, seed=seed, oracle=oracle)
+    if forecast_settings:
+        scn = replace(scn, forecasts=replace(scn.forecasts, **forecast_settings))
     site = load_site(scn.site_path)
     if grid_target is not None:  # the inverter's grid-target mode on/off for this run
         site = replace(site, flex=replace(site.flex, grid_target_mode=grid_target))

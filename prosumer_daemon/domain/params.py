@@ -116,13 +116,27 @@ class BatteryParams:
 
 
 @dataclass(frozen=True)
+class PvArray:
+    """Where the PV array is and how it faces (for plane-of-array irradiance): degrees, azimuth
+    clockwise from north."""
+
+    latitude_deg: float
+    longitude_deg: float
+    tilt_deg: float
+    azimuth_deg: float
+    albedo: float = 0.2
+
+
+@dataclass(frozen=True)
 class PvParams:
-    """PV regression eqn:pv: P̂_pv = β0 + β1·G + β2·T_amb (kW, ≤ 0), G in W/m²."""
+    """PV regression eqn:pv: P̂_pv = β0 + β1·G + β2·T_amb (kW, ≤ 0), G in W/m² (GHI, or the
+    plane-of-array irradiance of ``array`` when the forecaster transposes)."""
 
     beta0_kw: float
     beta1_kw_per_w_m2: float
     beta2_kw_per_c: float
     curtailment: bool = False
+    array: PvArray | None = None
 
 
 @dataclass(frozen=True)

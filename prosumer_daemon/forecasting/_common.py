@@ -90,3 +90,11 @@ def issue_time(t0: pd.Timestamp, issue_every_h: float) -> pd.Timestamp:
         raise InputError(f"issue_every_h={issue_every_h} must be a multiple of 15 min "
                          "that divides 24 h")
     return t0.floor(every)
+
+
+def mean_observed(rows: np.ndarray, default) -> np.ndarray:
+    """Column means over the finite values of ``rows``; ``default`` where none is finite."""
+    seen = np.isfinite(rows)
+    count = seen.sum(axis=0)
+    total = np.where(seen, rows, 0.0).sum(axis=0)
+    return np.where(count > 0, total / np.maximum(count, 1), default)

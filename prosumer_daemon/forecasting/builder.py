@@ -33,7 +33,10 @@ DEFAULT_TRIP_KWH = 10.0
 @dataclass(frozen=True)
 class ForecastSettings:
     """How forecasts are made: the NWP emulator's error growth and issue period, the carbon
-    forecast (``perfect`` or ``noisy``), the load persistence blend's time constant."""
+    forecast (``perfect``, ``noisy`` or ``history``), the load blend's time constant and daily
+    pattern (``load_profile_days`` 0: the day before; D: the mean of the last D days), the DHW
+    draw model (``week_ago`` or ``profile`` over ``dhw_profile_days``), the PV regressor
+    (``ghi`` or ``poa``: plane-of-array irradiance of the site's array)."""
 
     weather_sigma_t_c_per_sqrt_h: float = 0.4
     weather_sigma_ghi_rel_per_sqrt_h: float = 0.08
@@ -41,6 +44,16 @@ class ForecastSettings:
     carbon: str = "perfect"
     carbon_sigma_rel_per_sqrt_h: float = 0.03
     load_tau_h: float = 1.5
+    load_profile_days: int = 0
+    dhw_model: str = "week_ago"
+    dhw_profile_days: int = 21
+    pv_model: str = "ghi"
+
+    @property
+    def lookback_days(self) -> int:
+        """Days of history the persistence forecasters read (one more: the horizon's 2nd day)."""
+        dhw = self.dhw_profile_days if self.dhw_model == "profile" else 7
+        return max(dhw, self.load_profile_days, 7) + 1
 
     def for_table(self) -> ForecastSettings:
         """These settings for a real forecast table as ``inputs``: the table already *is* the
@@ -84,16 +97,16 @@ class ForecastBuilder:
     def __init__(self, site: SiteParams, settings: ForecastSettings, seed: int,
                  inputs: pd.DataFrame, sessions: list[EvSession]):
         f = settings
-        self.site, self.inputs, self.sessions = site, inputs, sessions
+        self.site, self.settings, self.inputs, self.sessions = site, settings, inputs, sessions
         self.n = sum(site.horizon.step_minutes) // site.model_dt_min
         self.weather = WeatherForecaster(seed, issue_every_h=f.weather_issue_every_h,
                                          sigma_t_c_per_sqrt_h=f.weather_sigma_t_c_per_sqrt_h,
                                          sigma_ghi_rel_per_sqrt_h=f.weather_sigma_ghi_rel_per_sqrt_h)
         self.carbon = CarbonForecaster(mode=f.carbon, seed=seed,
                                        sigma_rel_per_sqrt_h=f.carbon_sigma_rel_per_sqrt_h)
-        self.load = LoadForecaster(tau_h=f.load_tau_h)
-        self.dhw = DhwForecaster()
-        self.pv = PvForecaster(site.pv)
+        self.load = LoadForecaster(tau_h=f.load_tau_h, profile_days=f.load_profile_days)
+        self.dhw = DhwForecaster(f.dhw_model, f.dhw_profile_days, site.timezone)
+        self.pv = PvForecaster(site.pv, plane_of_array=f.pv_model == "poa")
         self.target = site.ev.departure_soc_pct if site.ev.departure_soc_pct is not None else 80.0
 
     def ev(self, t0: datetime, trip_kwh=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

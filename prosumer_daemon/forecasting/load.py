@@ -8,6 +8,12 @@ back so it is always observed). For the base step k (lead L = k·0.25 h from t0)
 
 so the first step is pure short-term persistence and the forecast moves to the daily pattern with
 time constant ``tau_h`` (default 1.5 h). A missing day-ago value falls back to ``p_last``.
+
+With ``profile_days`` = D > 0 the daily pattern is the mean over the last D days of the same
+15-min slot of the day (days that were not observed left out) instead of the single day before:
+one day's noise averages out while the short-term term keeps the current level. On the five
+shipped weeks this cuts the 24-h RMSE from 0.50–0.67 kW to 0.38–0.48 kW
+(``benchmarks/forecast_skill.py``).
 """
 
 from __future__ import annotations
@@ -25,16 +31,21 @@ from prosumer_daemon.forecasting._common import (
     check_n,
     check_t0,
     history_before,
+    mean_observed,
 )
 
 
 class LoadForecaster:
-    """Blend of 15-min and 24-h persistence for ``p_fix_kw`` (kW, ≥ 0)."""
+    """Blend of 15-min persistence and the daily pattern (the day before, or the mean of the
+    last ``profile_days`` days) for ``p_fix_kw`` (kW, ≥ 0)."""
 
-    def __init__(self, tau_h: float = 1.5):
+    def __init__(self, tau_h: float = 1.5, profile_days: int = 0):
         if not tau_h > 0:
             raise InputError(f"load blend time constant tau_h={tau_h} must be > 0")
+        if int(profile_days) != profile_days or profile_days < 0:
+            raise InputError(f"load profile_days={profile_days!r} must be an integer >= 0")
         self.tau_h = float(tau_h)
+        self.profile_days = int(profile_days)
 
     def weights(self, n: int) -> np.ndarray:
         """Weight of the short-term persistence at each of ``n`` steps (1 at lead 0)."""
@@ -54,7 +65,9 @@ class LoadForecaster:
         p_last = float(hist.iloc[-1])
         valid = pd.date_range(t0, periods=n, freq=STEP)
         days_back = np.arange(n) // STEPS_PER_DAY + 1       # keeps the source time before t0
-        p_day = hist.reindex(valid - pd.to_timedelta(days_back, unit="D")).to_numpy(float)
-        p_day = np.where(np.isfinite(p_day), p_day, p_last)
+        p_day = np.array([hist.reindex(valid - pd.to_timedelta(days_back + d, unit="D"))
+                          .to_numpy(float) for d in range(max(self.profile_days, 1))])
+        p_day = mean_observed(p_day, p_last)
         w = self.weights(n)
         return np.maximum(w * p_last + (1.0 - w) * p_day, 0.0)
+

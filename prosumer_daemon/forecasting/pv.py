@@ -15,6 +15,10 @@ shading) and still goes to 0 at night. It is used only when the last base step b
 observed with G_last ≥ ``ghi_persistence_min_w_per_m2`` (a low-sun ratio is too noisy). Its weight
 falls linearly from 1 at lead 0 to 0 at ``persistence_h`` (3 h), after which the forecast is the
 regression. The result is clipped to ≤ 0 and set to 0 where the forecast GHI is 0.
+
+With ``plane_of_array`` (forecast setting ``pv_model: poa``) G is the irradiance in the plane of
+the site's array (``PvParams.array``) transposed from GHI by :mod:`.poa`, in the fit, the
+regression and the persistence ratio alike.
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from prosumer_daemon.forecasting._common import (
     check_t0,
     history_before,
 )
+from prosumer_daemon.forecasting.poa import poa_w_per_m2
 from prosumer_daemon.models.assets import pv_forecast_kw
 
 
@@ -58,9 +63,15 @@ class PvForecaster:
 
     def __init__(self, initial: PvParams, fit_days: int = 7, r2_min: float = 0.8,
                  min_samples: int = 40, ghi_daylight_w_per_m2: float = 10.0,
-                 ghi_persistence_min_w_per_m2: float = 50.0, persistence_h: float = 3.0):
+                 ghi_persistence_min_w_per_m2: float = 50.0, persistence_h: float = 3.0,
+                 plane_of_array: bool = False):
         if fit_days < 1 or min_samples < 3 or persistence_h < 0:
             raise InputError("PV forecaster: fit_days >= 1, min_samples >= 3, persistence_h >= 0")
+        if plane_of_array and initial.array is None:
+            raise InputError("PV forecast pv_model 'poa' needs the array's geometry: "
+                             "pv.array {latitude_deg, longitude_deg, tilt_deg, azimuth_deg} "
+                             "in the site config")
+        self.plane_of_array = bool(plane_of_array)
         self._params = initial
         self.fit_days = int(fit_days)
         self.r2_min = float(r2_min)
@@ -95,6 +106,7 @@ class PvForecaster:
         data = pd.concat([pv.rename("p"), wx.astype(float)], axis=1, join="inner")
         data = data[(data.index >= start) & (data["ghi_w_per_m2"] >= self.ghi_daylight_w_per_m2)]
         data = data.dropna()
+        data["ghi_w_per_m2"] = self._irradiance(data.index, data["ghi_w_per_m2"])
         n = len(data)
         if n < self.min_samples:
             fit = PvFit(t0, np.nan, np.nan, np.nan, np.nan, n, False,
@@ -128,6 +140,7 @@ class PvForecaster:
         n = check_n(len(ghi))
         if len(t_amb) != n:
             raise InputError("PV forecast: weather forecast arrays differ in length")
+        ghi = self._irradiance(pd.date_range(t0, periods=n, freq=STEP), ghi)
         p = pv_forecast_kw(self._params, ghi, t_amb)
         pers = self._persistence(t0, history_pv_kw, history_weather, ghi)
         if pers is not None:
@@ -135,6 +148,13 @@ class PvForecaster:
                 if self.persistence_h > 0 else np.zeros(n)
             p = w * pers + (1.0 - w) * p
         return np.where(ghi > 0.0, np.minimum(p, 0.0), 0.0)
+
+    def _irradiance(self, times: pd.DatetimeIndex, ghi) -> np.ndarray:
+        """The regressor G: GHI, or its plane-of-array transposition."""
+        ghi = np.asarray(ghi, float)
+        if not self.plane_of_array:
+            return ghi
+        return poa_w_per_m2(self._params.array, times, ghi)
 
     def _persistence(self, t0: pd.Timestamp, history_pv_kw: pd.Series,
                      history_weather: pd.DataFrame, ghi_fc: np.ndarray) -> np.ndarray | None:
@@ -144,7 +164,8 @@ class PvForecaster:
         if last not in pv.index or last not in wx.index:
             return None
         p_last = float(pv.loc[last])
-        g_last = float(wx.loc[last, "ghi_w_per_m2"])
+        g_last = float(self._irradiance(pd.DatetimeIndex([last]),
+                                        [wx.loc[last, "ghi_w_per_m2"]])[0])
         if not (np.isfinite(p_last) and np.isfinite(g_last)
                 and g_last >= self.ghi_persistence_min_w_per_m2):
             return None

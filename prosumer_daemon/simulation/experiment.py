@@ -138,12 +138,36 @@ class PerfectForecasts:
                               self.fb.ev(t0, trip_kwh=lambda s: s.trip_kwh))
 
 
+class OracleForecasts:
+    """The realistic forecasts with the parts in ``oracle`` replaced by the truth (the
+    scenario's ``oracle:``, an ablation: what each forecast's error costs)."""
+
+    FIELDS = {"weather": ("t_amb_c", "ghi_w_per_m2"), "pv": ("p_pv_kw",),
+              "load": ("p_fix_kw",), "dhw": ("dhw_draw_l",),
+              "ev": ("ev_connected", "ev_drive_kwh", "ev_departure_soc_pct")}
+
+    def __init__(self, realistic: ForecastBuilder, perfect: PerfectForecasts,
+                 oracle: tuple[str, ...]):
+        self.realistic, self.perfect, self.oracle = realistic, perfect, oracle
+
+    def build(self, t0: datetime, hist: History) -> Forecasts:
+        fc = self.realistic.build(t0, hist)
+        truth = self.perfect.build(t0, hist)
+        return replace(fc, **{f: getattr(truth, f) for part in self.oracle
+                              for f in self.FIELDS[part]})
+
+
 def forecaster(name: str, site: SiteParams, scn: Scenario, inputs: pd.DataFrame,
                sessions: list[EvSession], twin: DigitalTwin):
-    """The forecast builder of controller ``name`` (``perfect``: the truth)."""
+    """The forecast builder of controller ``name`` (``perfect``: the truth; the realistic one
+    with the scenario's ``oracle`` parts from the truth)."""
     if name == "perfect":
         return PerfectForecasts(site, scn.forecasts, scn.seed, inputs, sessions, twin)
-    return ForecastBuilder(site, scn.forecasts, scn.seed, inputs, sessions)
+    realistic = ForecastBuilder(site, scn.forecasts, scn.seed, inputs, sessions)
+    if scn.oracle and name == "mpc":
+        return OracleForecasts(realistic, PerfectForecasts(site, scn.forecasts, scn.seed,
+                                                           inputs, sessions, twin), scn.oracle)
+    return realistic
 
 
 def command_from(sp: Setpoints) -> TwinCommand:
@@ -309,7 +333,8 @@ def prepare(scn: Scenario, site: SiteParams, twin_params: TwinParams,
         sessions = ([] if scn.data.ev_sessions is None
                     else read_sessions(scn.data.ev_sessions, scn.data.timezone))
     else:
-        first = max(DATA_START_UTC, scn.history_start_utc - timedelta(days=8))
+        first = max(DATA_START_UTC, scn.history_start_utc
+                    - timedelta(days=scn.forecasts.lookback_days))
         inputs = load_inputs(first, scn.end_utc + horizon + timedelta(days=1))
         sessions = load_ev_sessions(scn.history_start_utc - timedelta(days=2),
                                     scn.end_utc + horizon + timedelta(days=1))

@@ -24,6 +24,8 @@ from prosumer_daemon.yamlconfig import StrictModel, load
 
 SHIPPED = Path(__file__).parent / "scenarios"
 SUBJECT = "scenario"
+#: the forecasts ``oracle:`` can make perfect for the realistic MPC
+ORACLE_PARTS = ("weather", "pv", "load", "dhw", "ev")
 
 
 class ForecastSettingsModel(StrictModel):
@@ -33,6 +35,10 @@ class ForecastSettingsModel(StrictModel):
     carbon: str = Field("perfect", pattern="^(perfect|noisy|history)$")
     carbon_sigma_rel_per_sqrt_h: float = Field(0.03, ge=0)
     load_tau_h: float = Field(1.5, gt=0)
+    load_profile_days: int = Field(0, ge=0, le=60)
+    dhw_model: str = Field("week_ago", pattern="^(week_ago|profile)$")
+    dhw_profile_days: int = Field(21, ge=1, le=60)
+    pv_model: str = Field("ghi", pattern="^(ghi|poa)$")
 
 
 def _time_zone(v: str) -> str:
@@ -73,6 +79,19 @@ class ScenarioModel(StrictModel):
     identify: bool = True
     data: ScenarioDataModel | None = Field(
         None, description="own input tables; default: the shipped Nov–Dec 2021 reference data")
+    oracle: list[str] = Field(
+        default_factory=list,
+        description="forecasts the realistic MPC takes from the truth (ablation: what each "
+                    f"forecast costs); any of {', '.join(ORACLE_PARTS)}")
+
+    @field_validator("oracle")
+    @classmethod
+    def _oracle(cls, v: list[str]) -> list[str]:
+        bad = [x for x in v if x not in ORACLE_PARTS]
+        if bad:
+            raise ValueError(f"unknown oracle part(s) {', '.join(bad)} "
+                             f"(choose from {', '.join(ORACLE_PARTS)})")
+        return v
 
     @field_validator("timezone")
     @classmethod
@@ -94,6 +113,7 @@ class Scenario:
     forecasts: ForecastSettings
     identify: bool
     data: ScenarioData | None = None  # None: the shipped reference data
+    oracle: tuple[str, ...] = ()  # forecasts the realistic MPC takes from the truth
 
     @property
     def days(self) -> float:
@@ -117,8 +137,9 @@ def _resolve(p: str, base: Path) -> Path | None:
 
 
 def load_scenario(name_or_path: str, *, start: date | None = None, days: int | None = None,
-                  seed: int | None = None) -> Scenario:
-    """A shipped scenario by name or a YAML file; ``start``/``days``/``seed`` override it."""
+                  seed: int | None = None, oracle: tuple[str, ...] | None = None) -> Scenario:
+    """A shipped scenario by name or a YAML file; ``start``/``days``/``seed``/``oracle``
+    override it."""
     path = Path(name_or_path)
     if not path.suffix:
         path = SHIPPED / f"{name_or_path}.yaml"
@@ -126,6 +147,10 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
             names = sorted(p.stem for p in SHIPPED.glob("*.yaml"))
             raise ConfigError(f"unknown scenario {name_or_path!r}; shipped: {', '.join(names)}")
     doc, m = load(path, ScenarioModel, SUBJECT)
+    bad = sorted(set(oracle or ()) - set(ORACLE_PARTS))
+    if bad:
+        raise ConfigError(f"oracle: unknown part(s) {', '.join(bad)} "
+                          f"(choose from {', '.join(ORACLE_PARTS)})")
     d0 = start or m.start
     n_days = days or m.days
     problems = []
@@ -154,5 +179,5 @@ def load_scenario(name_or_path: str, *, start: date | None = None, days: int | N
         site_path=files["site"], twin_path=files["twin"],
         seed=m.seed if seed is None else seed,
         forecasts=ForecastSettings(**m.forecasts.model_dump()), identify=m.identify,
-        data=data,
+        data=data, oracle=tuple(m.oracle) if oracle is None else tuple(oracle),
     )

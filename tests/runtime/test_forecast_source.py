@@ -65,4 +65,4 @@ def test_without_a_good_read_the_error_is_raised():
     h = FlakyHistorian()
     h.down = True
     with pytest.raises(StorageError, match="unavailable"):
-        HistorianForecasts(None, h).history(T0)
+        HistorianForecasts(None, h, lookback=timedelta(days=1)).history(T0)

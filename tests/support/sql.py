@@ -42,7 +42,9 @@ def _drop_all(engine: sa.Engine) -> None:
     metadata.drop_all(engine)
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+# one xdist group: every PostgreSQL case shares the test database (tables dropped per test)
+@pytest.fixture(params=["sqlite", pytest.param("postgresql",
+                                               marks=pytest.mark.xdist_group("postgresql"))])
 def db_engine(request, tmp_path):
     """An empty database: SQLite file or the PostgreSQL test database."""
     if request.param == "sqlite":
