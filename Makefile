@@ -3,7 +3,7 @@ VENV ?= .venv
 PYTHON ?= python3
 BIN := $(VENV)/bin
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench peer-bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,5 +26,17 @@ lint: $(BIN)/.installed
 bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_mpc.py --json bench.json
 
+## the peer table (issue 13): our MPC, EMHASS and both baselines on the reference week. EMHASS
+## lives in its own venv (.venv-peer, the optional extra `peer`), never in .venv; ≈ 15 min
+PEER_VENV ?= .venv-peer
+$(PEER_VENV)/bin/.installed: pyproject.toml
+	$(PYTHON) -m venv $(PEER_VENV)
+	$(PEER_VENV)/bin/pip install -q --upgrade pip
+	$(PEER_VENV)/bin/pip install -q -e '.[test,peer]'
+	touch $@
+
+peer-bench: $(PEER_VENV)/bin/.installed
+	nice -n 10 $(PEER_VENV)/bin/python benchmarks/peer_emhass.py --out peer-output
+
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache .hypothesis
+	rm -rf $(VENV) $(PEER_VENV) .pytest_cache .ruff_cache .hypothesis

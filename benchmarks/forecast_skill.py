@@ -18,6 +18,7 @@ from datetime import timedelta
 
 import numpy as np
 import pandas as pd
+from readme_section import write_section
 
 from prosumer_daemon.app.wiring import load_site
 from prosumer_daemon.forecasting.dhw import DhwForecaster
@@ -96,6 +97,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weeks", default=",".join(WEEKS))
     ap.add_argument("--json", default=None)
+    ap.add_argument("--readme", action="store_true",
+                    help="also rewrite README.md's section forecast-skill")
     args = ap.parse_args()
     scn = load_scenario("nov-2021")
     site = load_site(scn.site_path)
@@ -116,6 +119,8 @@ def main() -> None:
         with open(args.json, "w") as fh:
             json.dump(doc, fh, indent=1)
     print(tables(doc))
+    if args.readme:
+        write_section("forecast-skill", tables(doc))
 
 
 def tables(doc: dict) -> str:

@@ -16,7 +16,10 @@
 version: 1
 
 connection:
-  url: sqlite:///historian.db          # fallback when $PROSUMER_HISTORIAN_URL is unset (no password)
+  # url: postgresql+psycopg://prosumer@historian.local:5432/building   # used when
+  #   $PROSUMER_HISTORIAN_URL is unset (no password here). `run`, `once` and `check` refuse to
+  #   start with neither, and a SQLite URL must name an existing file: the daemon never creates
+  #   an empty historian (the embedded SQLite historian is `prosumer-daemon demo`'s).
   connect_timeout_s: 5
 
 future_tolerance: 60s                  # samples time-stamped up to now + 60 s count as current
@@ -125,6 +128,6 @@ signals:
     max: 1400
 
 audit:
-  url: sqlite:///audit.db              # overridden by $PROSUMER_AUDIT_URL
+  url: sqlite:////var/lib/prosumer-daemon/audit.sqlite   # the unit's StateDirectory; $PROSUMER_AUDIT_URL wins
   table: prosumer_audit
   retention_days: 400

@@ -96,10 +96,16 @@ dhw:                           # domestic hot water: 300 L tank, on/off heat pum
   p_max_kw: 1.2                # electrical when on [kW]: 3 kW thermal / COP 2.5
   band:                        # average tank temperature [°C], same schedule format as rooms
     default: [45.0, 60.0]
+    # Limits (check-config): every band of the tank within 20–75 °C and ≥ 1 K wide; rooms'
+    # bands within 10–30 °C and ≥ 0.5 K wide. A weekly Legionella rule holding ≥ 55 °C for
+    # ≥ 60 min is required; a tank disinfected otherwise switches it off with a reason:
+    #   dhw: {legionella: {disabled: true, reason: "the heater's timer disinfects at 65 °C"}}
     weekly:                    # Legionella: 59–60 °C on Sunday morning 4–6 am (paper)
       - {days: [sun], from: "04:00", to: "06:00", band: [59.0, 60.0]}
-    plan_margin_k: 9.0         # plan ≥ 54 °C: a big unforecast draw (90 L ≈ −10 K in 15 min)
-                               # must not take the tank below 45 °C
+    plan_margin_k: 6.0         # plan ≥ 51 °C: with the day-type draw profile the forecast
+                               # expects the usual draws; an unforecast big one (90 L ≈ −9 K)
+                               # may touch 45 °C briefly (9 K with week-ago draws; 4 K ran the
+                               # tank cold: benchmarks/forecast_ablation.py)
     plan_margin_hi_k: 1.5      # plan ≤ 58.5 °C: one on-step adds ≈ 2 K, the model is not exact
 
 battery:                       # stationary Li-ion battery (paper: 17.5 kWh, ±5 kW)
@@ -111,6 +117,9 @@ battery:                       # stationary Li-ion battery (paper: 17.5 kWh, ±5
   self_loss_pct_per_h: 0.004   # relative loss of stored energy [% per hour] (≈ 3 %/month)
   soc_min_pct: 10.0            # soft lower SOC bound [%]
   taper_band_pct: 5.0          # BMS derating (CC-CV) within 5 % of full / empty: datasheet
+  self_consumption_mode: true  # the hybrid inverter's own mode runs the steps the MPC plans to
+                               # balance with the battery (no import): it follows the meter
+                               # within seconds (point map: battery_self_consumption)
 
 ev:                            # bidirectional EV (paper: 50 kWh, ±7 kW, simulated)
   capacity_kwh: 50.0
@@ -125,6 +134,11 @@ ev:                            # bidirectional EV (paper: 50 kWh, ±7 kW, simula
   departure_margin_pct: 2.0    # the MPC aims 2 % above the target (charger and model mismatch)
 
 pv:                            # P̂_pv = β0 + β1·G + β2·T_amb [kW] (≤ 0), G = GHI [W/m²]
+  array:                       # geometry for plane-of-array forecasts (G = POA irradiance);
+    latitude_deg: 50.775       # where the irradiance is measured: the reference weather is the
+    longitude_deg: 6.083       # DWD station Aachen
+    tilt_deg: 30.0
+    azimuth_deg: 180.0         # clockwise from north (180: south)
   beta0_kw: 0.0
   beta1_kw_per_w_m2: -0.0085   # ≈ 10 kWp · performance ratio 0.85 / 1000 W/m²; must be ≤ 0
   # β2 = 0: the cell-temperature loss (≈ −0.4 %/K) multiplies G; an additive temperature term
@@ -150,6 +164,10 @@ weights:
   w4: 1000                     # tracking a DSO request, per kW²·h: 1 kW off for an hour costs
                                #   more than 7 kWh of carbon, 0.1 kW only 10 g
   w_ev_departure: 2000         # per % of departure SOC missed (1 % = 0.5 kWh ≈ 70 g)
+  terminal_share: 1.0          # energy stored at the horizon's end (battery, EV, tank) is worth
+                               #   this share of the horizon's mean carbon intensity (0: none,
+                               #   as the paper; without it the plan empties the stores before
+                               #   an end it cannot see past)
   huber_delta_k: 0.5           # Huber δ [K]: quadratic below, linear above
 
 horizon:

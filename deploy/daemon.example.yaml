@@ -30,3 +30,12 @@ grace_s: 180
 #   max_pending_bytes: 16000000
 #   max_body_bytes: 256000
 #   docs: false                  # /openapi.json and /docs (token required) when true
+# the operator's status page and /metrics (README: "Status page and metrics"): loopback only by
+# default; with a token, operator tokens come from a systemd credential (LoadCredential=
+# operator-tokens:... in the unit)
+status_page:
+  access: loopback
+  # access: token
+  # operator_tokens_file: ${CREDENTIALS_DIRECTORY}/operator-tokens
+  # listen: 127.0.0.1          # only without dso_http (with it, the page is on dso_http's port)
+  # port: 8788

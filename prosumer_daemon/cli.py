@@ -17,6 +17,26 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Emission-aware, flexible prosumer: supervisory MPC for buildings.")
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            number = version("prosumer-daemon")
+        except PackageNotFoundError:  # run from a source tree that is not installed
+            from prosumer_daemon import __version__ as number
+        typer.echo(f"prosumer-daemon {number}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                 help="print the version and exit"),
+) -> None:
+    """Emission-aware, flexible prosumer: supervisory MPC for buildings."""
+
+
 def parse_utc(text: str, field: str = "--at") -> datetime:
     """An ISO time with offset (or Z) → aware UTC datetime; a clear error otherwise."""
     try:
@@ -288,7 +308,8 @@ def demo(
     from prosumer_daemon import app as root
 
     try:
-        doc = asyncio.run(root.run_demo(out, days, cycles=cycles, seed=seed, echo=typer.echo))
+        doc = asyncio.run(root.run_demo(out, days, cycles=cycles, seed=seed, echo=typer.echo,
+                                        progress=lambda text: typer.echo(text, err=True)))
     except (ProsumerError, ValueError) as err:
         _fail(err)
     typer.echo(root.comparison_table(doc))
@@ -341,8 +362,9 @@ def once(
     at: str | None = typer.Option(None, help="cycle time (ISO, with offset); default now"),
 ) -> None:
     """Run one cycle now and print what it wrote and read back (or, with --dry-run, check
-    every device read-only and print what it would write). Exit 1 when a device check failed
-    or (not dry) a write was refused."""
+    every device read-only and print what it would write). Exit 1 when a device check failed,
+    (not dry) a write was refused, or (dry) the cycle would release to the PLCs' local control
+    (e.g. the plant state is unknown: nothing measured)."""
     from prosumer_daemon import app as root
     from prosumer_daemon.preflight import is_problem
 
@@ -351,19 +373,23 @@ def once(
     except ProsumerError as err:
         _fail(err)
     typer.echo(root.once_summary(res, rows))
-    if any(is_problem(r) for r in rows) or (not dry_run and not res.writes_ok):
+    if any(is_problem(r) for r in rows) or (not dry_run and not res.writes_ok) or (
+            dry_run and res.level == "release"):
         raise typer.Exit(code=1)
 
 
 @app.command()
 def check(
     config: Path = typer.Option(..., help="daemon YAML (see deploy/daemon.example.yaml)"),
+    files_only: bool = typer.Option(False, "--files-only",
+                                    help="validate the configuration files only: no historian, "
+                                         "no devices"),
 ) -> None:
     """Pre-flight, read-only: validate every file, read the historian, connect to every device
     and verify every mapped point; print one table; exit 1 on any problem."""
     from prosumer_daemon.preflight import is_problem, preflight, table
 
-    rows = preflight(config)
+    rows = preflight(config, files_only=files_only)
     typer.echo(table(rows))
     raise typer.Exit(code=1 if any(is_problem(r) for r in rows) else 0)
 
@@ -380,6 +406,83 @@ def run(
         root.serve(config, cycles=cycles)
     except ProsumerError as err:
         _fail(err)
+
+
+@app.command()
+def forecast(
+    config: Path = typer.Option(..., help="daemon YAML with a forecasts: section"),
+    json_out: Path | None = typer.Option(None, "--json", help="write every series here"),
+    png: Path | None = typer.Option(None, help="draw the series here (PNG)"),
+) -> None:
+    """Fetch once from every configured forecast source and print a short table per source
+    (issue time, horizon, first values, state). Exit 1 when a source failed."""
+    from prosumer_daemon.app import forecast_cmd
+
+    try:
+        results = forecast_cmd.fetch_once(config)
+    except ProsumerError as err:
+        _fail(err)
+    typer.echo(forecast_cmd.report(results))
+    if json_out is not None:
+        forecast_cmd.to_json(results, json_out)
+        typer.echo(f"wrote {json_out}")
+    if png is not None:
+        forecast_cmd.write_png(results, png)
+        typer.echo(f"wrote {png}")
+    if any(r.state != "ok" for r in results):
+        raise typer.Exit(code=1)
+
+
+@app.command("forecast-skill")
+def forecast_skill(
+    config: Path = typer.Option(..., help="daemon YAML with forecasts.archive"),
+    since: str = typer.Option(..., help="first valid time to score (ISO, with offset)"),
+    until: str | None = typer.Option(None, help="end of the window (ISO); default now"),
+    lead_step_h: float = typer.Option(1.0, min=0.25, help="width of a lead-time bin [h]"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the scores here"),
+) -> None:
+    """MAE/RMSE/bias of the archived forecasts per source, quantity and lead time against
+    the measured values (historian weather, recorded carbon intensity)."""
+    from prosumer_daemon.app import forecast_cmd
+
+    t_since = parse_utc(since, "--since")
+    t_until = parse_utc(until, "--until") if until else None
+    try:
+        rows = forecast_cmd.skill(config, t_since, t_until, lead_step_h)
+    except ProsumerError as err:
+        _fail(err)
+    typer.echo(forecast_cmd.skill_table(rows))
+    if json_out is not None:
+        json_out.write_text(json.dumps({"since": since, "scores": rows}, indent=1) + "\n")
+        typer.echo(f"wrote {json_out}")
+
+
+@app.command()
+def fleet(
+    spec: Path = typer.Option(..., help="fleet YAML (see config/fleet.example.yaml)"),
+    out: Path = typer.Option(Path("fleet-output"), help="output folder (a rerun resumes it)"),
+    scheduler: str | None = typer.Option(None, help="address of a running Dask scheduler, "
+                                                    "e.g. tcp://10.0.0.5:8786 (default: a "
+                                                    "LocalCluster)"),
+    workers: int = typer.Option(2, min=1, help="LocalCluster worker processes"),
+    days: int | None = typer.Option(None, min=1, help="days per building (default: the spec's)"),
+    compare: str | None = typer.Option(None, help="controllers, comma list (default: the "
+                                                  "spec's), e.g. mpc,baseline"),
+) -> None:
+    """Many buildings' virtual experiments on Dask, the aggregate envelope and a report."""
+    from prosumer_daemon.app import fleet_cmd
+    from prosumer_daemon.fleet.runner import ProgressBar
+
+    names = (tuple(c.strip() for c in compare.split(",") if c.strip()) if compare else None)
+    try:
+        run, parts = fleet_cmd.fleet(spec, out, scheduler=scheduler, workers=workers, days=days,
+                                     controllers=names, progress=ProgressBar(sys.stderr))
+    except (ProsumerError, ValueError, OSError) as err:
+        _fail(err)
+    for line in fleet_cmd.summary_lines(run, parts):
+        typer.echo(line)
+    if run.failed:
+        raise typer.Exit(code=1)
 
 
 def main() -> None:

@@ -12,12 +12,19 @@ checks every field (types, ranges, "HH:MM" times, band lo ≤ hi, soc_min < depa
 those pass, the checks that span sections run (unique room names, horizon steps against
 ``model_dt_min``, big-M against the device maxima). YAML duplicate keys are reported too.
 
-Public API: ``load_site_config``, ``parse_site_config``, ``check_config_main``.
+The plausibility checks (comfort bands of rooms and tank within limits, the tank's weekly
+Legionella rule unless ``dhw.legionella`` switches it off with a reason) run with them; the limits
+are named in every message. Unusual but legal values are warnings (``site_warnings``), printed by
+``check-config`` and logged by the service, never fatal.
+
+Public API: ``load_site_config``, ``check_site_config`` (with the warnings), ``parse_site_config``,
+``check_config_main``.
 """
 
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
 from pathlib import Path
@@ -44,6 +51,7 @@ from prosumer_daemon.domain.params import (
     FlexParams,
     GridParams,
     GridSpec,
+    PvArray,
     PvParams,
     RoomParams,
     SiteParams,
@@ -53,6 +61,7 @@ from prosumer_daemon.domain.params import (
 )
 from prosumer_daemon.errors import ConfigError
 from prosumer_daemon.yamlconfig import (
+    NO_VALUE,
     Loc,
     Problem,
     StrictModel,
@@ -156,10 +165,16 @@ class ExceptionConfig(StrictModel):
         return end
 
 
+def _none_is_empty(value: Any) -> Any:
+    """``weekly:`` / ``exceptions:`` with nothing under them (YAML null) mean no entries; the
+    checks below then say what is missing (e.g. the tank's Legionella rule)."""
+    return [] if value is None else value
+
+
 class BandScheduleConfig(StrictModel):
     default: Band
-    weekly: list[WeeklyRuleConfig] = []
-    exceptions: list[ExceptionConfig] = []
+    weekly: Annotated[list[WeeklyRuleConfig], BeforeValidator(_none_is_empty)] = []
+    exceptions: Annotated[list[ExceptionConfig], BeforeValidator(_none_is_empty)] = []
     plan_margin_k: NonNegative = 0.0
     plan_margin_hi_k: NonNegative = 0.0
 
@@ -199,11 +214,29 @@ class DhwModelConfig(StrictModel):
     c_k: Num = 0.0
 
 
+class LegionellaConfig(StrictModel):
+    """``dhw.legionella``: only to switch the required weekly Legionella rule off, with a reason
+    (e.g. the tank's own electric heater disinfects it on a timer)."""
+
+    disabled: Annotated[bool, Strict()]
+    reason: str | None = None
+
+    @model_validator(mode="after")
+    def _reason_when_disabled(self) -> LegionellaConfig:
+        if self.disabled and len((self.reason or "").strip()) < 10:
+            raise ValueError(
+                "disabled: true needs a reason: say in words (≥ 10 characters) why the tank "
+                "needs no weekly Legionella rule, e.g. reason: \"the electric heater's own timer "
+                "heats the tank to 65 °C every Monday\"")
+        return self
+
+
 class DhwConfig(StrictModel):
     model: DhwModelConfig
     cop: Positive
     p_max_kw: Positive
     band: BandScheduleConfig
+    legionella: LegionellaConfig | None = None
 
 
 class BatteryConfig(StrictModel):
@@ -217,6 +250,12 @@ class BatteryConfig(StrictModel):
     ] = 0.0
     soc_min_pct: Percent
     taper_band_pct: Annotated[Num, require(lambda v: 0 <= v < 50, "must be in [0, 50) %")] = 0.0
+
+
+class StationaryBatteryConfig(BatteryConfig):
+    # the hybrid inverter's own self-consumption mode may run the steps the MPC plans to
+    # balance with the battery (point map: ``battery_self_consumption``)
+    self_consumption_mode: Annotated[bool, Strict()] = False
 
 
 class EvConfig(BatteryConfig):
@@ -233,7 +272,19 @@ class EvConfig(BatteryConfig):
         return departure
 
 
+class PvArrayConfig(StrictModel):
+    """The array's geometry: plane-of-array forecasts (forecast setting ``pv_model: poa``)."""
+
+    latitude_deg: Annotated[Num, require(lambda v: -90 <= v <= 90, "must be in [-90, 90]")]
+    longitude_deg: Annotated[Num, require(lambda v: -180 <= v <= 180, "must be in [-180, 180]")]
+    tilt_deg: Annotated[Num, require(lambda v: 0 <= v <= 90, "must be in [0, 90]")]
+    azimuth_deg: Annotated[Num, require(lambda v: 0 <= v < 360,
+                                        "must be in [0, 360) (clockwise from north)")]
+    albedo: Annotated[Num, require(lambda v: 0 <= v <= 1, "must be in [0, 1]")] = 0.2
+
+
 class PvConfig(StrictModel):
+    array: PvArrayConfig | None = None
     beta0_kw: Num
     beta1_kw_per_w_m2: Annotated[
         Num, require(lambda v: v <= 0, "must be ≤ 0 (PV output is negative)")
@@ -253,6 +304,7 @@ class WeightsConfig(StrictModel):
     w4: NonNegative
     w_ev_departure: NonNegative
     huber_delta_k: Positive
+    terminal_share: Annotated[Num, require(lambda v: 0 <= v <= 1, "must be in [0, 1]")] = 0.0
 
 
 class StepsConfig(StrictModel):
@@ -328,7 +380,7 @@ class SiteConfig(StrictModel):
     rooms: list[RoomConfig] = Field(min_length=1)
     space_heating: SpaceHeatingConfig
     dhw: DhwConfig
-    battery: BatteryConfig
+    battery: StationaryBatteryConfig
     ev: EvConfig
     pv: PvConfig
     grid: GridConfig
@@ -399,6 +451,137 @@ def _cross_checks(cfg: SiteConfig) -> list[tuple[Loc, str, Any]]:
 
 
 # ---------------------------------------------------------------------------------------------
+# Plausibility: limits (errors) and unusual but legal values (warnings)
+#
+# Every band of a schedule (default, each weekly rule, each exception) is checked; the message
+# names the limit. Sources: Legionella multiply at 25–45 °C; their decimal reduction time is
+# ≈ 2 min at 60 °C, 5–6 min at 55 °C and 80–124 min at 50 °C; WHO and HSE (ACOP L8) ask for hot
+# water stored at ≥ 60 °C; heat-pump tanks run a weekly disinfection at ≈ 60 °C (the paper:
+# 59–60 °C on Sunday 04:00–06:00). Rooms: WHO's housing guideline asks for ≥ 18 °C in the cold
+# season, EN 16798-1 category II ends at 26 °C in summer; frost protection is the PLC's own job.
+
+ROOM_BAND_C = (10.0, 30.0)  # a room's comfort band must lie within this range …
+ROOM_MIN_WIDTH_K = 0.5      # … and be at least this wide (a room sensor's error; the MPC's
+                            # planning band is kept ≥ 0.5 K wide)
+ROOM_USUAL_C = (18.0, 26.0)  # outside: a warning
+TANK_BAND_C = (20.0, 75.0)  # the tank's band (average temperature)
+TANK_MIN_WIDTH_K = 1.0      # one on-step of the on/off heat pump adds ≈ 2 K
+TANK_USUAL_C = (40.0, 65.0)  # below 40 °C no shower; above 65 °C scalding, a poor COP: warnings
+LEGIONELLA_MIN_C = 55.0     # the weekly Legionella rule holds the tank at or above this …
+LEGIONELLA_MIN_MINUTES = 60  # … for at least this long (≥ 10 decimal reductions at 55 °C)
+LEGIONELLA_EXAMPLE = '- {days: [sun], from: "04:00", to: "06:00", band: [59.0, 60.0]}'
+LONG_EXCEPTION_DAYS = 7     # a tank exception longer than a week can skip the weekly rule
+
+_ROOM = (f"room comfort bands: {ROOM_BAND_C[0]:g}–{ROOM_BAND_C[1]:g} °C, "
+         f"≥ {ROOM_MIN_WIDTH_K:g} K wide")
+_TANK = f"tank bands: {TANK_BAND_C[0]:g}–{TANK_BAND_C[1]:g} °C, ≥ {TANK_MIN_WIDTH_K:g} K wide"
+_LEGIONELLA = (f"the tank needs a weekly rule holding ≥ {LEGIONELLA_MIN_C:g} °C for "
+               f"≥ {LEGIONELLA_MIN_MINUTES} min: Legionella die within minutes at 55–60 °C but "
+               "take hours at 50 °C")
+
+
+def _bands(schedule: BandScheduleConfig, loc: Loc) -> list[tuple[Loc, tuple[float, float]]]:
+    """Every band of a schedule with its YAML location."""
+    out: list[tuple[Loc, tuple[float, float]]] = [((*loc, "default"), schedule.default)]
+    out += [((*loc, "weekly", i, "band"), r.band) for i, r in enumerate(schedule.weekly)]
+    out += [((*loc, "exceptions", i, "band"), e.band) for i, e in enumerate(schedule.exceptions)]
+    return out
+
+
+def _band_limits(loc: Loc, band: tuple[float, float], limits: tuple[float, float],
+                 min_width_k: float, what: str, rule: str) -> list[tuple[Loc, str, Any]]:
+    lo, hi = band
+    problems: list[tuple[Loc, str, Any]] = []
+    if lo < limits[0]:
+        problems.append((loc, f"lower bound {lo:g} °C is below the limit for {what}, "
+                              f"{limits[0]:g} °C ({rule})", band))
+    if hi > limits[1]:
+        hint = "; °F? temperatures are in °C" if what == "a room" and hi > 50 else ""
+        problems.append((loc, f"upper bound {hi:g} °C is above the limit for {what}, "
+                              f"{limits[1]:g} °C ({rule}{hint})", band))
+    if hi - lo < min_width_k - 1e-9:
+        problems.append((loc, f"{hi - lo:g} K wide, narrower than the minimum for {what}, "
+                              f"{min_width_k:g} K ({rule})", band))
+    return problems
+
+
+def _legionella(dhw: DhwConfig) -> list[tuple[Loc, str, Any]]:
+    """The tank's weekly Legionella rule: required unless ``dhw.legionella.disabled``."""
+    if dhw.legionella is not None and dhw.legionella.disabled:
+        return []
+    weekly = dhw.band.weekly
+    hot = [i for i, r in enumerate(weekly) if r.band[0] >= LEGIONELLA_MIN_C]
+    if any(weekly[i].end - weekly[i].start >= LEGIONELLA_MIN_MINUTES for i in hot):
+        return []
+    off = ('; or, if the tank is disinfected otherwise, switch the rule off with '
+           'dhw.legionella: {disabled: true, reason: "…"}')
+    if hot:  # hot enough, too short
+        i = max(hot, key=lambda j: weekly[j].end - weekly[j].start)
+        r = weekly[i]
+        return [(("dhw", "band", "weekly", i, "to"),
+                 f"the Legionella rule lasts {r.end - r.start} min, less than "
+                 f"{LEGIONELLA_MIN_MINUTES} min ({_LEGIONELLA}){off}", NO_VALUE)]
+    if weekly:  # rules, none hot enough: the warmest one is meant as the Legionella rule
+        i = max(range(len(weekly)), key=lambda j: weekly[j].band[0])
+        lo = weekly[i].band[0]
+        return [(("dhw", "band", "weekly", i, "band"),
+                 f"not a Legionella rule: lower bound {lo:g} °C is below "
+                 f"{LEGIONELLA_MIN_C:g} °C ({_LEGIONELLA}){off}", weekly[i].band)]
+    return [(("dhw", "band", "weekly"),
+             f"no Legionella rule: {_LEGIONELLA}; add one, e.g. {LEGIONELLA_EXAMPLE}{off}",
+             NO_VALUE)]
+
+
+def _plausibility(cfg: SiteConfig) -> list[tuple[Loc, str, Any]]:
+    """Values outside the plausibility limits (errors), as (loc, message, offending value)."""
+    problems: list[tuple[Loc, str, Any]] = []
+    for i, room in enumerate(cfg.rooms):
+        for loc, band in _bands(room.comfort, ("rooms", i, "comfort")):
+            problems += _band_limits(loc, band, ROOM_BAND_C, ROOM_MIN_WIDTH_K, "a room", _ROOM)
+    for loc, band in _bands(cfg.dhw.band, ("dhw", "band")):
+        problems += _band_limits(loc, band, TANK_BAND_C, TANK_MIN_WIDTH_K, "the tank", _TANK)
+    return problems + _legionella(cfg.dhw)
+
+
+def site_warnings(cfg: SiteConfig) -> list[tuple[Loc, str, Any]]:
+    """Unusual but legal values, as (loc, message, value): printed by ``check-config``, logged
+    by the service; never fatal."""
+    out: list[tuple[Loc, str, Any]] = []
+    usual = ROOM_USUAL_C
+    for i, room in enumerate(cfg.rooms):
+        for loc, (lo, hi) in _bands(room.comfort, ("rooms", i, "comfort")):
+            if lo < usual[0]:
+                out.append((loc, f"lower bound {lo:g} °C is unusually low for an occupied room "
+                                 f"(WHO: ≥ {usual[0]:g} °C in the cold season; the limit is "
+                                 f"{ROOM_BAND_C[0]:g} °C)", (lo, hi)))
+            if hi > usual[1]:
+                out.append((loc, f"upper bound {hi:g} °C is unusually high for a room "
+                                 f"(EN 16798-1 category II: ≤ {usual[1]:g} °C; the limit is "
+                                 f"{ROOM_BAND_C[1]:g} °C)", (lo, hi)))
+    tank = cfg.dhw.band
+    for loc, (lo, hi) in _bands(tank, ("dhw", "band")):
+        if lo < TANK_USUAL_C[0]:
+            out.append((loc, f"lower bound {lo:g} °C: a tank below {TANK_USUAL_C[0]:g} °C "
+                             "cannot give a 40 °C shower, and 25–45 °C is where Legionella "
+                             "multiply", (lo, hi)))
+        if hi > TANK_USUAL_C[1]:
+            out.append((loc, f"upper bound {hi:g} °C is above {TANK_USUAL_C[1]:g} °C: scalding "
+                             "risk at the taps and a poor heat-pump COP; most heat-pump tanks "
+                             "stop at 60–65 °C", (lo, hi)))
+    for i, e in enumerate(tank.exceptions):
+        days = (e.end - e.start).total_seconds() / 86400
+        if days > LONG_EXCEPTION_DAYS and e.band[0] < LEGIONELLA_MIN_C:
+            out.append((("dhw", "band", "exceptions", i), f"lasts {days:g} days below "
+                        f"{LEGIONELLA_MIN_C:g} °C: an exception wins over the weekly rules, so "
+                        "the tank skips its Legionella rule meanwhile", NO_VALUE))
+    leg = cfg.dhw.legionella
+    if leg is not None and leg.disabled:
+        out.append((("dhw", "legionella"), f"the weekly Legionella rule is switched off: "
+                                           f"{leg.reason.strip()}", NO_VALUE))
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
 # Conversion to the core's dataclasses
 
 
@@ -466,6 +649,7 @@ def _storage(cfg: BatteryConfig) -> BatteryParams:
         departure_soc_pct=getattr(cfg, "departure_soc_pct", None),
         departure_margin_pct=getattr(cfg, "departure_margin_pct", 0.0),
         taper_band_pct=cfg.taper_band_pct,
+        self_consumption_mode=getattr(cfg, "self_consumption_mode", False),
     )
 
 
@@ -501,6 +685,7 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
             beta1_kw_per_w_m2=cfg.pv.beta1_kw_per_w_m2,
             beta2_kw_per_c=cfg.pv.beta2_kw_per_c,
             curtailment=cfg.pv.curtailment,
+            array=None if cfg.pv.array is None else PvArray(**cfg.pv.array.model_dump()),
         ),
         grid=GridParams(big_m_kw=cfg.grid.big_m_kw),
         weights=Weights(**cfg.weights.model_dump()),
@@ -524,37 +709,60 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
 # Public API
 
 
-def _parse(doc: YamlDocument) -> SiteParams:
+@dataclass(frozen=True)
+class SiteCheck:
+    """A valid site file: its ``SiteParams`` and its warnings (unusual but legal values), each
+    as ``<yaml.path> (line N): <message> (got <value>)``."""
+
+    site: SiteParams
+    warnings: tuple[str, ...] = ()
+
+
+def _parse(doc: YamlDocument) -> SiteCheck:
     def checks(cfg: SiteConfig) -> list[Problem]:
         # the value as written, else the checked one
-        return [doc.at(loc, msg, value) for loc, msg, value in _cross_checks(cfg)]
+        found = _cross_checks(cfg) + _plausibility(cfg)
+        return [doc.at(loc, msg, value) for loc, msg, value in found]
 
-    return to_site_params(validate(doc, SiteConfig, "site configuration", checks=checks))
+    cfg = validate(doc, SiteConfig, "site configuration", checks=checks)
+    warnings = tuple(dict.fromkeys(": ".join(doc.entry(doc.at(loc, msg, value)))
+                                   for loc, msg, value in site_warnings(cfg)))
+    return SiteCheck(to_site_params(cfg), warnings)
 
 
 def parse_site_config(data: dict, source: str = "<dict>") -> SiteParams:
     """Validate an already-loaded mapping (same rules as the file; no line numbers)."""
-    return _parse(document(data, source))
+    return _parse(document(data, source)).site
 
 
 def load_site_config(path: str | Path) -> SiteParams:
     """Read, validate and convert the site YAML file; ``ConfigError`` lists every problem."""
+    return _parse(read_yaml(path)).site
+
+
+def check_site_config(path: str | Path) -> SiteCheck:
+    """``load_site_config`` with the warnings (``SiteCheck``); ``ConfigError`` as there."""
     return _parse(read_yaml(path))
 
 
 def check_config_main(path: str | Path) -> int:
     """``check-config``: print OK and a summary (exit code 0) or every problem to stderr (1)."""
     try:
-        site = load_site_config(path)
+        checked = check_site_config(path)
     except ConfigError as err:
         count = f"{len(err.problems)} problem" + ("s" if len(err.problems) != 1 else "")
         print(f"{path}: {count}", file=sys.stderr)
         for where, message in err.problems:
             print(f"{where}: {message}", file=sys.stderr)
         return 1
+    site = checked.site
     steps = site.horizon.step_minutes
+    n = len(checked.warnings)
     print(
         f"OK: {path} (site {site.name}: {len(site.rooms)} rooms, "
         f"horizon {len(steps)} steps / {sum(steps) / 60:g} h)"
+        + (f", {n} warning" + ("s" if n != 1 else "") if n else "")
     )
+    for warning in checked.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     return 0

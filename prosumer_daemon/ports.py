@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Protocol, runtime_checkable
 
 from prosumer_daemon.domain.signals import EvSession
+from prosumer_daemon.errors import ProsumerError
 
 
 class Clock(Protocol):
@@ -140,6 +141,77 @@ class StateStore(Protocol):
     def save(self, doc: dict) -> None: ...
 
     def set_aside(self) -> str | None: ...
+
+
+# --- weather and carbon-intensity forecast services ------------------------------------------
+
+
+class ForecastFetchError(ProsumerError):
+    """A forecast source could not deliver: ``kind`` is one of ``unreachable``, ``timeout``,
+    ``http``, ``unauthorized``, ``rate_limited``, ``malformed``, ``units``, ``horizon``;
+    ``retry_after_s`` (rate limits) says when to ask again. The message never carries a
+    secret (no token, no header)."""
+
+    def __init__(self, message: str, kind: str = "error", retry_after_s: float | None = None):
+        super().__init__(message)
+        self.kind = kind
+        self.retry_after_s = retry_after_s
+
+
+@dataclass(frozen=True)
+class ForecastSeries:
+    """One issued forecast (or observed history, ``kind="observed"``) from one source.
+
+    ``valid_utc``: aware UTC interval starts on the 15-min grid, strictly increasing, one per
+    value; ``values``: quantity name (unit in the name: ``t_amb_c``, ``ghi_w_per_m2``,
+    ``ci_g_per_kwh``, ``gti_w_per_m2.<array>``) → one float per valid time, each the mean over
+    its 15-min interval; ``units``: quantity → the unit as the service named it (kept for the
+    record); ``issued_utc``: when the source issued it (the service's own time when it gives one,
+    else the fetch time)."""
+
+    source: str
+    issued_utc: datetime
+    valid_utc: tuple[datetime, ...]
+    values: Mapping[str, tuple[float, ...]]
+    units: Mapping[str, str] = field(default_factory=dict)
+    kind: str = "forecast"
+    fetched_utc: datetime | None = None
+
+    @property
+    def end_utc(self) -> datetime | None:
+        """The end of the last interval (None when empty)."""
+        if not self.valid_utc:
+            return None
+        return self.valid_utc[-1] + timedelta(minutes=15)
+
+
+@runtime_checkable
+class ForecastSource(Protocol):
+    """A weather or carbon-intensity service (Open-Meteo, Electricity Maps, a CSV table).
+
+    ``fetch(start_utc, horizon_h, now_utc, deadline_s)`` asks once for the forecast covering
+    ``[start_utc, start_utc + horizon_h)`` and returns it resampled onto 15 min, validated
+    (units, lengths, UTC, monotone times, finite values), or raises ``ForecastFetchError``;
+    it never takes longer than ``deadline_s`` (timeouts and retries included). ``quantities``
+    names what it provides. A source with recent observations (Electricity Maps' history) also
+    has ``history(now_utc, deadline_s) -> ForecastSeries`` (``kind="observed"``)."""
+
+    name: str
+    quantities: tuple[str, ...]
+
+    def fetch(self, start_utc: datetime, horizon_h: float, now_utc: datetime,
+              deadline_s: float) -> ForecastSeries: ...
+
+
+class ForecastArchive(Protocol):
+    """Every issued forecast, kept by (source, quantity, issue time, valid time)."""
+
+    def store(self, series: ForecastSeries) -> int: ...
+
+    def rows(self, since_utc: datetime, until_utc: datetime, source: str | None = None,
+             kind: str = "forecast") -> list[tuple[str, str, datetime, datetime, float]]:
+        """(source, quantity, issued_utc, valid_utc, value) with valid_utc in the window."""
+        ...
 
 
 # --- driver input ---------------------------------------------------------------------------

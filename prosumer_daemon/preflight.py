@@ -102,23 +102,70 @@ async def check_devices(maps: Iterable[PointMap]) -> list[PointCheck]:
     return rows
 
 
+def historian_url_problem(cfg, environ=None) -> str:
+    """Why the production commands (``run``, ``once``, ``check``) must not start on this
+    historian (empty when they may): no URL given explicitly (``$PROSUMER_HISTORIAN_URL`` or
+    the mapping's ``connection.url``), or a SQLite URL naming a file that does not exist — a
+    daemon on an empty historian would show "running" and never control anything. The embedded
+    SQLite historian is ``demo``'s alone."""
+    import os
+
+    import sqlalchemy as sa
+
+    from adapters.historian_sql import load_mapping
+
+    env = os.environ if environ is None else environ
+    c = load_mapping(cfg.historian).connection
+    raw = env.get(c.url_env) or c.url
+    if not raw:
+        return (f"no historian URL: set ${c.url_env} (the unit reads /etc/prosumer-daemon/env) "
+                f"or connection.url in {cfg.historian}; the embedded SQLite historian is for "
+                "`prosumer-daemon demo` only")
+    try:
+        url = sa.make_url(raw)
+    except sa.exc.ArgumentError:
+        return ""  # engine_from_env names the bad URL (without its password)
+    if url.get_backend_name() == "sqlite":
+        db = url.database
+        if db in (None, "", ":memory:") or db.startswith("file:"):
+            return (f"the historian URL {url.render_as_string(hide_password=True)} is an "
+                    "in-memory SQLite database: nothing is ever measured there")
+        if not Path(db).is_absolute():
+            return (f"the historian URL {url.render_as_string(hide_password=True)} names a "
+                    "relative SQLite file (it would depend on the working directory): give an "
+                    "absolute path, sqlite:////var/lib/…")
+        if not Path(db).exists():
+            return (f"the historian database {db} does not exist (the daemon never creates an "
+                    "empty historian; is the path right?)")
+    return ""
+
+
+def require_historian_url(config: str | Path, environ=None) -> None:
+    """``ConfigError`` naming the cause when ``historian_url_problem`` finds one."""
+    from prosumer_daemon.errors import ConfigError
+    from prosumer_daemon.runtime.daemon_config import load_daemon_config
+
+    cfg = load_daemon_config(config)
+    problem = historian_url_problem(cfg, environ)
+    if problem:
+        raise ConfigError(f"{cfg.historian}: {problem}", [(str(cfg.historian), problem)])
+
+
 def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
     """The newest sample of every signal the cycle reads (one SELECT per table; read-only)."""
     from adapters.historian_sql import SqlHistorian, engine_from_env, load_mapping
 
     mapping = load_mapping(cfg.historian)
     c = mapping.connection
+    problem = historian_url_problem(cfg)
+    if problem:
+        return [PointCheck("historian", "(connection)", "", "", None, "", problem)]
     try:
         engine = engine_from_env(c.url, url_env=c.url_env, password_env=c.password_env,
                                  credentials_env=c.credentials_env,
                                  connect_timeout_s=c.connect_timeout_s)
     except ProsumerError as err:
         return [PointCheck("historian", "(connection)", "", "", None, "", _problem(err))]
-    url = engine.url
-    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") \
-            and not Path(url.database).exists():
-        return [PointCheck("historian", "(connection)", url.render_as_string(True), "", None, "",
-                           f"database file {url.database} does not exist")]
     from prosumer_daemon.runtime.cycle import state_signals
 
     signals = state_signals(site)
@@ -138,11 +185,14 @@ def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
     return rows
 
 
-def preflight(config: str | Path, now_utc: datetime | None = None) -> list[PointCheck]:
+def preflight(config: str | Path, now_utc: datetime | None = None, *,
+              files_only: bool = False) -> list[PointCheck]:
     """Every row of ``check`` (files, historian, devices); rows whose status does not start
-    with "ok" are problems."""
+    with "ok" are problems. ``files_only`` (``check --files-only``): the configuration files
+    alone — no historian, no device, and the data files written at run time (forecast table, EV
+    schedule) only where they exist already."""
     from adapters.ev_schedule import EvSchedule
-    from prosumer_daemon.app import load_site
+    from prosumer_daemon.config import check_site_config
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
 
     now_utc = now_utc or datetime.now(UTC)
@@ -153,8 +203,10 @@ def preflight(config: str | Path, now_utc: datetime | None = None) -> list[Point
     rows = [_file_row("daemon config", config)]
     site = None
     try:
-        site = load_site(cfg.site)
+        checked = check_site_config(cfg.site)
+        site = checked.site
         rows.append(_file_row("site", cfg.site))
+        rows += [_file_row("site", cfg.site, f"ok; warning: {w}") for w in checked.warnings]
     except ProsumerError as err:
         rows.append(_file_row("site", cfg.site, _problem(err)))
     from adapters.historian_sql import load_mapping
@@ -173,12 +225,22 @@ def preflight(config: str | Path, now_utc: datetime | None = None) -> list[Point
             rows.append(_file_row("point map", p))
         except ProsumerError as err:
             rows.append(_file_row("point map", p, _problem(err)))
-    if cfg.ev_schedule is not None:
+    not_yet = "ok; not there yet (written at run time; not checked with --files-only)"
+    if cfg.ev_schedule is not None and files_only and not cfg.ev_schedule.exists():
+        rows.append(_file_row("ev_schedule", cfg.ev_schedule, not_yet))
+    elif cfg.ev_schedule is not None:
         ev = EvSchedule(cfg.ev_schedule)
         sessions = ev.sessions()
         rows.append(_file_row("ev_schedule", cfg.ev_schedule, ev.last_error or "ok",
                               f"{len(sessions)} sessions"))
-    rows.append(check_forecast_table(cfg.forecast_table, now_utc))
+    if cfg.forecast_table is None:  # forecasts from the services of ``forecasts:`` only
+        pass
+    elif files_only and not cfg.forecast_table.exists():
+        rows.append(_file_row("forecast_table", cfg.forecast_table, not_yet))
+    else:
+        rows.append(check_forecast_table(cfg.forecast_table, now_utc))
+    if files_only:
+        return rows
     if site is not None and mapping_ok:
         rows += check_historian(cfg, site, now_utc)
     rows += asyncio.run(check_devices(maps))

@@ -20,7 +20,10 @@ The layer table ``LAYERS`` (below), lowest rank first::
     6     control | flex
     7     runtime
     8     simulation
-    9     app                                    prosumer_daemon.app (module or package), .cli,
+    9     fleet                                  prosumer_daemon.fleet (it runs simulation
+                                                 experiments on Dask; the app hands it the
+                                                 field devices, so it needs no adapters)
+    10    app                                    prosumer_daemon.app (module or package), .cli,
                                                  .preflight, .bench
 
 Rules:
@@ -67,6 +70,7 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
      "flex": (f"{CORE}.flex",)},
     {"runtime": (f"{CORE}.runtime",)},
     {"simulation": (f"{CORE}.simulation",)},
+    {"fleet": (f"{CORE}.fleet",)},
     {"app": (f"{CORE}.app", f"{CORE}.cli", f"{CORE}.preflight", f"{CORE}.bench")},
 )
 

@@ -7,7 +7,9 @@
 * ``offline`` — ``plan``, ``identify``, ``simulate``, ``envelope``, ``dso-emulator``;
 * ``demo`` / ``chaos`` / ``faults`` — the daemon against the twin over real protocols, the
   soak, and its fault injection;
-* ``reports`` — the commands' text output.
+* ``reports`` — the commands' text output;
+* ``status_page`` / ``metrics`` — the operator's page and ``/metrics`` of ``run`` (the board in
+  ``runtime.status``, the routes in ``adapters.http_status``).
 """
 
 from prosumer_daemon.app.chaos import run_chaos

@@ -39,6 +39,20 @@ def log_to(path: Path, level: str = "INFO"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
     return fh
 
+def envelope_figure(latest: Path, png: Path, tz: str) -> Path | None:
+    """The latest published envelope (``envelope-latest.json``) as ``png``; None without one."""
+    if not latest.exists():
+        return None
+    try:
+        from prosumer_daemon.flex.figure import write_envelope_png
+    except ImportError:  # figures need matplotlib
+        return None
+    from prosumer_daemon.flex.messages import FlexEnvelope
+
+    env = FlexEnvelope.model_validate_json(latest.read_text(encoding="utf-8"))
+    return write_envelope_png(env, png, tz)
+
+
 def plain_opcua(pm):
     """The example PLC map without security (the simulated PLC offers None)."""
     return pm.without_security()
@@ -47,7 +61,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
                    echo=print, faults: dict[int, str | list[str]] | None = None,
                    observe=None, timeseries: bool = True,
-                   read_deadline_s: float = 30.0) -> dict:
+                   read_deadline_s: float = 30.0, progress=None) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
@@ -75,7 +89,11 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     ``read_deadline_s``: the cycle's read and forecast deadlines. ``timeseries=False`` (the
     soak) keeps no per-cycle KPI row (≈ 2 KB a cycle, which a soak
     would count as memory growth): no timeseries.csv and figures, kpis.json with counts only.
-    Returns kpis.
+    ``echo`` gets one line per cycle; ``progress`` (if given) the progress of the twin history
+    (≈ every 10 %) and of identification, which take most of a short run's time.
+    With the timeseries, kpis.json carries the storage-corrected emission (as ``simulate``)
+    and the figures include ``envelope.png`` (the latest envelope) and shade the accepted DSO
+    windows. Returns kpis.
     """
     import asyncio
     import json
@@ -108,7 +126,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from prosumer_daemon.runtime.scheduler import SimulatedTrigger
     from prosumer_daemon.simulation import plant_link
     from prosumer_daemon.simulation.experiment import prepare
-    from prosumer_daemon.simulation.kpis import kpis
+    from prosumer_daemon.simulation.kpis import kpis, storage_corrected, stored_change_kwh
     from prosumer_daemon.simulation.scenario_config import load_scenario
     from prosumer_daemon.simulation.testbed import ClosedLoop, PlantDevice
     from prosumer_daemon.simulation.twin import load_twin_config
@@ -128,10 +146,29 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                   end_utc=start + n_cycles * STEP)
     # what the historian already holds: reference inputs before the history, then the twin's
     # measurements under the building's rule-based controller for ``history_days``
-    prep = prepare(scn, load_site(scn.site_path), load_twin_config(scn.twin_path))
+    n_hist = int(round(history_days * 96))
+    shown = {"pct": -1, "done": 0}
+    say = progress or (lambda _text: None)
+
+    def history_progress(k: int) -> None:
+        """``echo`` every ≈ 10 % of the twin history (it takes ≈ 2 s per simulated day)."""
+        shown["done"] += k
+        pct = int(100 * shown["done"] / max(1, n_hist)) // 10 * 10
+        if pct > shown["pct"]:
+            shown["pct"] = pct
+            say(f"twin history under the rule-based controller: {pct:3d} % of "
+                 f"{history_days:g} days ({_time.perf_counter() - wall0:.0f} s)"
+                 + ("; identifying the room and tank models" if pct >= 100 else ""))
+
+    say(f"building {history_days:g} days of twin history for the historian, then "
+         f"{n_cycles} cycles from {start:%Y-%m-%d %H:%M}Z")
+    prep = prepare(scn, load_site(scn.site_path), load_twin_config(scn.twin_path),
+                   history_progress)
     site, hist, twin, inputs = prep.identified.site, prep.hist, prep.twin, prep.inputs
     rooms = list(site.room_names)
     (out / "identification.json").write_text(json.dumps(prep.identified.report, indent=1) + "\n")
+    say(f"history and identification done ({_time.perf_counter() - wall0:.0f} s); "
+         "starting the simulated PLC and inverter and the daemon")
     i_start = hist.pos[pd.Timestamp(start)]
     engine = make_engine(f"sqlite:///{out / 'historian.sqlite'}")
     mapping = load_mapping(repo_file("config/historian.example.yaml"))
@@ -300,10 +337,14 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             if res is None:
                 res = CrashedCycle(t0, "killed" if killed else "crash")
             rec = await loop.finish(t0, meas, res)
+            for w in daemon["flex"].agent.windows():  # accepted DSO windows, for the figures
+                dso_windows[w.request_id] = (w.start_utc, w.end_utc, w.power_kw)
             echo(f"{t0:%Y-%m-%d %H:%M}Z CRASH {crash}" if crash else
                  f"{t0:%Y-%m-%d %H:%M}Z KILLED mid write batch; daemon restarted" if killed else
                  demo_line(res, rec))
 
+        dso_windows: dict[str, tuple] = {}
+        first_state = twin.state()
         try:
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
         finally:
@@ -312,6 +353,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     if timeseries:
         df = loop.table()
         k = kpis(df, rooms, STEP.total_seconds() / 3600, loop.tracker.departures)
+        k.update(storage_corrected(k, df, stored_change_kwh(twin.params, first_state,
+                                                            twin.state(), df)))
     k["wall_s"] = _time.perf_counter() - wall0
     k["ev_departure_details"] = [d.__dict__ for d in loop.tracker.departures]
     k["audit_records"] = audit.count()
@@ -319,7 +362,9 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     (out / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
     if timeseries:
         df.to_csv(out / "timeseries.csv", index=False)
-        figures(df, rooms, out, f"demo: {start:%Y-%m-%d}, {n_cycles} cycles")
+        title = f"demo: {start:%Y-%m-%d}, {n_cycles} cycles"
+        figures(df, rooms, out, title, sorted(dso_windows.values()))
+        envelope_figure(out / "envelope-latest.json", out / "envelope.png", site.timezone)
     logfile.close()
     structlog.reset_defaults()
     return {"controllers": {"mpc (demo)": {"kpis": k}}, "kpis": k, "out": str(out)}

@@ -131,10 +131,11 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
         k["ev_departure_details"] = [d.__dict__ for d in run.departures]
         (folder / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
         run.timeseries.to_csv(folder / "timeseries.csv", index=False)
-        figures(run.timeseries, rooms, folder, f"{scn.name}: {name}")
+        figures(run.timeseries, rooms, folder, f"{scn.name}: {name}",
+                accepted_windows(run.stage))
         entry = {"kpis": k}
         for b in bases:
-            entry[f"reduction_vs_{b.controller}_corrected_pct"] = reduction_pct(
+            entry[f"reduction_corrected_vs_{b.controller}_pct"] = reduction_pct(
                 k["emission_kg_corrected"], b.kpis["emission_kg_corrected"])
         if base is not None:
             # vs the stronger baseline (``stronger_baseline``)
@@ -163,12 +164,24 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
             pass
     return doc
 
-def figures(df, rooms, folder: Path, title: str) -> None:
+def figures(df, rooms, folder: Path, title: str, dso_windows=()) -> None:
+    """The run's figures; ``dso_windows`` (start_utc, end_utc, power_kw) are shaded."""
     try:
         from prosumer_daemon.simulation.plots import write_figures
     except ImportError:  # plots need matplotlib
         return
-    write_figures(df, rooms, folder, title)
+    write_figures(df, rooms, folder, title, dso_windows=dso_windows)
+
+
+def accepted_windows(stage) -> list[tuple]:
+    """The DSO windows an envelope stage accepted (revoked ones left out), for the figures."""
+    if stage is None:
+        return []
+    from prosumer_daemon.flex.messages import ActivationState
+
+    return sorted((c.start, c.end, c.request.power_kw)
+                  for c in stage.agent.service.commitments.values()
+                  if c.state is not ActivationState.REVOKED)
 
 def envelope_from_scenario(config: str | Path, t0_utc: datetime, *, site_id: str = "site",
                            t_room_c: float | None = None, t_dhw_c: float = 50.0,

@@ -30,33 +30,45 @@ def plan_summary(plan: Plan) -> str:
     return "\n".join(lines)
 
 def comparison_table(doc: dict) -> str:
-    """The printed table of ``simulate --compare`` (and of a single run)."""
-    rows = [f"{'controller':<15} {'emission kg':>11} {'corrected kg':>12} "
-            f"{'footprint g/kWh':>15} {'import kWh':>10} {'export kWh':>10} "
-            f"{'comfort K·h':>12} {'DHW K·h':>8} {'EV short kWh':>12} {'vs baseline':>11} "
-            f"{'corr.':>8} {'vs perfect':>10}"]
+    """The printed table of ``simulate --compare`` (and of a single run or the demo). The
+    reduction columns (vs baseline, corr., vs perfect) appear only when some controller has
+    them; a missing value prints ``n/a`` (e.g. no footprint for a run that net-exports)."""
+    def num(fmt: str):
+        return lambda v: "n/a" if v is None else format(v, fmt)
+
+    def pct(v) -> str:
+        return "n/a" if v is None else f"{v:+.1f} %"
+
+    cols = [  # header, width, value of (kpis, entry), formatter
+        ("emission kg", 11, lambda k, e: k["emission_kg"], num(".2f")),
+        ("corrected kg", 12, lambda k, e: k.get("emission_kg_corrected"), num(".2f")),
+        ("footprint g/kWh", 15, lambda k, e: k.get("avg_footprint_g_per_kwh"), num(".1f")),
+        ("import kWh", 10, lambda k, e: k["import_kwh"], num(".1f")),
+        ("export kWh", 10, lambda k, e: k["export_kwh"], num(".1f")),
+        ("comfort K·h", 12, lambda k, e: sum(k["comfort_kh"].values()), num(".2f")),
+        ("DHW K·h", 8, lambda k, e: k["dhw_violation_kh"], num(".2f")),
+        ("EV short kWh", 12, lambda k, e: k["ev_departure_shortfall_kwh"], num(".2f")),
+    ]
+    optional = [("vs baseline", 11, "reduction_vs_baseline_pct"),
+                ("corr.", 8, "reduction_vs_baseline_corrected_pct"),
+                ("vs perfect", 10, "gap_to_perfect_pct")]
+    entries = doc["controllers"]
+    for head, width, key in optional:
+        if any(e.get(key) is not None for e in entries.values()):
+            cols.append((head, width, lambda k, e, key=key: e.get(key), pct))
+    rows = ["controller".ljust(15) + "".join(f" {h:>{w}}" for h, w, *_ in cols)]
     if doc.get("stronger_baseline"):
         rows.insert(0, f"(vs baseline: against the stronger baseline, {doc['stronger_baseline']}; "
                        "corr.: storage-corrected)")
-
-    def pct(v) -> str:
-        return "" if v is None else f"{v:+.1f} %"
-
-    for name, e in doc["controllers"].items():
+    for name, e in entries.items():
         k = e["kpis"]
-        fp = k.get("avg_footprint_g_per_kwh")
-        corr = k.get("emission_kg_corrected")
-        rows.append(
-            f"{name:<15} {k['emission_kg']:>11.2f} "
-            f"{'n/a' if corr is None else f'{corr:.2f}':>12} "
-            f"{'n/a' if fp is None else f'{fp:.1f}':>15} "
-            f"{k['import_kwh']:>10.1f} {k['export_kwh']:>10.1f} "
-            f"{sum(k['comfort_kh'].values()):>12.2f} {k['dhw_violation_kh']:>8.2f} "
-            f"{k['ev_departure_shortfall_kwh']:>12.2f} "
-            f"{pct(e.get('reduction_vs_baseline_pct')):>11} "
-            f"{pct(e.get('reduction_vs_baseline_corrected_pct')):>8} "
-            f"{pct(e.get('gap_to_perfect_pct')):>10}")
-    for name, e in doc["controllers"].items():
+        rows.append(f"{name:<15}" + "".join(f" {fmt(get(k, e)):>{w}}"
+                                            for _, w, get, fmt in cols))
+    if any(e["kpis"].get("avg_footprint_g_per_kwh") is None
+           and e["kpis"].get("consumed_kwh", 1.0) <= 0 for e in entries.values()):
+        rows.append("(footprint n/a: the run net-exported, it consumed no electricity on "
+                    "balance)")
+    for name, e in entries.items():
         f = e["kpis"].get("flex_summary")
         if f:
             rows.append(flex_line(name, f, e["kpis"].get("flex_emission_cost_kg")))

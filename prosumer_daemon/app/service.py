@@ -23,9 +23,10 @@ def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = Non
     import asyncio
     from datetime import UTC
 
-    from prosumer_daemon.preflight import check_devices
+    from prosumer_daemon.preflight import check_devices, require_historian_url
     from prosumer_daemon.runtime.scheduler import current_slot
 
+    require_historian_url(config)  # production: never on an implicit, empty SQLite file
     t0 = current_slot(at or datetime.now(UTC))
     cycle, _, _ = build_daemon(
         config, dry_run=dry_run,
@@ -40,6 +41,14 @@ def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = Non
 
     return asyncio.run(go())
 
+def site_config_status(reloader) -> dict:
+    """The site file in ``status.json``: the version in force, its warnings and the edit
+    rejected last (``null`` once a good version is in force again)."""
+    rej = reloader.rejected
+    return {"path": str(reloader.path), "version": reloader.version,
+            "warnings": list(reloader.warnings), "rejected": None if rej is None else rej.to_json()}
+
+
 def serve(config: str | Path, *, cycles: int | None = None, period_s: float | None = None,
           environ=None) -> int:
     """The service: APScheduler cron at :00/:15/:30/:45 UTC, sd_notify READY/WATCHDOG/STATUS,
@@ -53,17 +62,22 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
     import asyncio
     from datetime import timedelta
 
+    from prosumer_daemon.app.status_page import status_page_for
     from prosumer_daemon.domain.timegrid import QUARTER_HOUR
     from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
-    from prosumer_daemon.runtime.health import Notifier, write_status
+    from prosumer_daemon.preflight import require_historian_url
+    from prosumer_daemon.runtime.forecast_sources import plan_level
+    from prosumer_daemon.runtime.health import Notifier, status_document, write_status
     from prosumer_daemon.runtime.logging import configure
     from prosumer_daemon.runtime.reload import ConfigReloader
     from prosumer_daemon.runtime.scheduler import CycleScheduler, current_slot
 
     configure(json=True)
     cap_arenas()
+    require_historian_url(config)  # production: never on an implicit, empty SQLite file
     cycle, cfg, http = build_daemon(config)
     reloader = ConfigReloader(cfg.site)
+    page = status_page_for(cfg, cycle, http, site_config_version=reloader.version)
     notifier = Notifier(environ)
     if period_s is None:
         sched = CycleScheduler(grace_s=cfg.grace_s)
@@ -97,17 +111,28 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
             apply_site(reloader.current(), r.structural)
         res = await cycle.run(t0)
         trim_heap()
-        notifier.status(f"cycle {res.cycle_id}: {res.level}")
-        if cfg.status_file is not None:
-            try:
-                write_status(cfg.status_file, last_cycle_utc=t0, fallback_level=res.level,
+        rejected = reloader.summary()  # a rejected site-config edit: in systemctl status too
+        fc = getattr(cycle.forecast_source, "inputs", None)  # weather/carbon sources (issue 14)
+        degraded_inputs = fc.degraded_inputs(t0) if fc is not None else {}
+        notifier.status(f"cycle {res.cycle_id}: {plan_level(res.level, degraded_inputs)}"
+                        + (f"; {rejected}" if rejected else ""))
+        status = status_document(last_cycle_utc=t0, fallback_level=res.level,
                              sources={"historian": not any(
                                  "unavailable" in v for v in res.degraded.values()),
                                  **{f"device:{d}": d not in res.device_errors
                                     for d in (r.device.name for r in cycle.routes)},
                                  "audit": bool(res.audit_ok)},
                              extra={"cycle_id": res.cycle_id, "degraded": sorted(res.degraded),
+                                    "site_config": site_config_status(reloader),
+                                    **({} if fc is None else {
+                                        "forecast_sources": fc.status(),
+                                        "degraded_inputs": degraded_inputs,
+                                        "plan_level": plan_level(res.level, degraded_inputs)}),
                                     **({"dso_http_port": http_port[0]} if http_port[0] else {})})
+        await page.after_cycle(res, status)  # the status page shows what status.json says
+        if cfg.status_file is not None:
+            try:
+                write_status(cfg.status_file, doc=status)
             except OSError as err:  # the status file is for the operator; never stop for it
                 cycle.log.warning("status_file_failed", error=str(err))
 
@@ -131,6 +156,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
             cycle.log.info("dso_http_listening", listen=cfg.dso_http.listen, port=port)
             if cfg.status_file is not None:
                 http_port[0] = port
+        await page.start()  # the status page's own server (only without the DSO API)
         if threading.current_thread() is threading.main_thread():
             loop = asyncio.get_running_loop()
             for sig in (signal.SIGTERM, signal.SIGINT):  # graceful: finish, then stop
@@ -146,6 +172,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
             if server is not None:
                 server.should_exit = True
                 await task
+            await page.stop()
             await cycle.close()
 
     return asyncio.run(main())

@@ -60,7 +60,10 @@ def memory_field(site: SiteParams):
 def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = ""):
     """The production Cycle from a daemon config (``runtime/daemon_config.py``): SqlHistorian
     and SqlAuditStore from the environment, one OPC UA / Modbus device per point map, the
-    forecast table + historian persistence as forecasts, the file channel if configured."""
+    forecast sources (``forecast_inputs``) + historian persistence as forecasts, the file
+    channel if configured."""
+    import pandas as pd
+
     from adapters.dso.channels import Channels
     from adapters.dso.files import FileChannel
     from adapters.ev_schedule import EvSchedule
@@ -68,10 +71,11 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     from adapters.journal import FileWriteJournal
     from adapters.points import load_point_map
     from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
-    from prosumer_daemon.preflight import device_for, read_forecast_table
+    from prosumer_daemon.preflight import device_for
     from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
     from prosumer_daemon.runtime.daemon_config import load_daemon_config
     from prosumer_daemon.runtime.forecast_source import HistorianForecasts
+    from prosumer_daemon.runtime.forecast_sources import AnnotatedAudit
     from prosumer_daemon.runtime.scheduler import WallClock
 
     cfg = load_daemon_config(config)
@@ -87,8 +91,8 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     audit = SqlAuditStore(audit_engine, "prosumer_audit" if a is None else a.table,
                           retention_days=None if a is None else a.retention_days)
     historian = SqlHistorian(engine, mapping)
-    table = read_forecast_table(cfg.forecast_table)
-    builder = ForecastBuilder(site, ForecastSettings().for_table(), 0, table, [])
+    inputs = forecast_inputs(cfg)  # weather and carbon: sources, cache, fallbacks, archive
+    builder = ForecastBuilder(site, ForecastSettings().for_table(), 0, pd.DataFrame(), [])
     maps = [load_point_map(p) for p in cfg.points]
     devices = [(device_for(pm), pm) for pm in maps]
     mpc = MpcController(site)
@@ -103,15 +107,82 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
                       state_path=cfg.flex_state)
     ev = EvSchedule(cfg.ev_schedule) if cfg.ev_schedule is not None else None
     cycle = Cycle(site, historian=historian,
-                  forecasts=HistorianForecasts(builder, historian, ev_schedule=ev),
+                  forecasts=HistorianForecasts(builder, historian, ev_schedule=ev,
+                                               inputs=inputs),
                   controller=mpc, rules=RuleBasedController(site), guard=guard_for(site, maps),
-                  routes=routes_for(devices), audit=audit, envelope=flex,
+                  routes=routes_for(devices), audit=AnnotatedAudit(audit, inputs), envelope=flex,
                   options=CycleOptions(site_id=cfg.site_id, solve_deadline_s=cfg.solve_deadline_s,
                                        dry_run=dry_run, cycle_id_suffix=suffix),
                   journal=(FileWriteJournal(cfg.write_journal)
                            if cfg.write_journal is not None else None),
                   clock=WallClock())  # the lease is dated from the real clock, never from t0
     return cycle, cfg, http
+
+def forecast_sources(cfg) -> dict:
+    """The forecast sources of a daemon config (``cfg.forecasts``): input name (``weather``,
+    ``carbon``) → (``ForecastSource`` adapter, ``SourcePolicy``)."""
+    from datetime import timedelta
+
+    from adapters.forecast import ElectricityMapsCarbon, OpenMeteoWeather, PvArray, TableSource
+    from prosumer_daemon.runtime.forecast_sources import SourcePolicy
+
+    fc = cfg.forecasts
+    out = {}
+    for key in ("weather", "carbon"):
+        c = getattr(fc, key)
+        http = {"timeout_s": c.timeout_s, "retries": c.retries}
+        if c.base_url:
+            http["base_url"] = c.base_url
+        if c.source == "table":
+            cols = (("t_amb_c", "ghi_w_per_m2") if key == "weather" else ("ci_g_per_kwh",))
+            src = TableSource(c.path, cols)
+        elif c.source == "open-meteo":
+            src = OpenMeteoWeather(c.latitude, c.longitude, resolution=c.resolution,
+                                   models=c.models, **http,
+                                   arrays=[PvArray(a.name, a.tilt_deg, a.azimuth_deg)
+                                           for a in c.pv_arrays])
+        else:
+            src = ElectricityMapsCarbon(c.zone, c.token_file, **http,
+                                        emission_factor_type=c.emission_factor_type)
+        deadline = min(fc.fetch_budget_s * 2, (c.retries + 1) * c.timeout_s + 2 * c.retries)
+        policy = SourcePolicy(
+            refresh=timedelta(minutes=c.refresh_min), max_age=timedelta(hours=c.max_age_h),
+            fetch_deadline_s=deadline,
+            history_every=(timedelta(hours=1) if key == "carbon" and c.history else None),
+            profile_days=getattr(c, "profile_days", 3),
+            climatology_days=getattr(c, "climatology_days", 7),
+            fallback_value=getattr(c, "fallback_ci_g_per_kwh", None))
+        out[key] = (src, policy)
+    return out
+
+
+def forecast_archive(cfg):
+    """The forecast archive of a daemon config, or None: a SQLite file (``archive: PATH``) or a
+    database URL from the environment (``archive: {url_env: …}``)."""
+    from adapters.forecast import SqlForecastArchive
+    from adapters.historian_sql import engine_from_env, make_engine
+
+    a = cfg.forecasts.archive
+    if a is None:
+        return None
+    if isinstance(a, str):
+        Path(a).parent.mkdir(parents=True, exist_ok=True)
+        return SqlForecastArchive(make_engine(f"sqlite:///{a}"))
+    engine = engine_from_env(None, url_env=a.url_env,
+                             password_env=a.password_env or a.url_env + "_PASSWORD",
+                             credentials_env=a.credentials_env or a.url_env + "_CREDENTIALS")
+    return SqlForecastArchive(engine, a.table)
+
+
+def forecast_inputs(cfg):
+    """``runtime.forecast_sources.ForecastInputs`` of a daemon config: its sources, budget
+    and archive."""
+    from prosumer_daemon.runtime.forecast_sources import ForecastInputs
+
+    fc = cfg.forecasts
+    return ForecastInputs(forecast_sources(cfg), archive=forecast_archive(cfg),
+                          fetch_budget_s=fc.fetch_budget_s, fetch_horizon_h=fc.fetch_horizon_h)
+
 
 def http_api_for(cfg):
     """The DSO HTTP API of a daemon config: ``(FastAPI app, HttpChannel)``; the token file is

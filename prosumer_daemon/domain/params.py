@@ -101,6 +101,7 @@ class BatteryParams:
     ``departure_soc_pct``: EV only, the target at each departure (soft, DESIGN §4).
     ``taper_band_pct``: within this band of full (empty) the BMS derates the charge (discharge)
     limit linearly to zero (CC-CV); every plan and bound keeps to it (0: no derating).
+    ``self_consumption_mode``: battery only, see the field.
     """
 
     capacity_kwh: float
@@ -113,6 +114,9 @@ class BatteryParams:
     departure_soc_pct: float | None = None
     departure_margin_pct: float = 0.0  # EV: the MPC plans for the target + this margin
     taper_band_pct: float = 0.0
+    # battery only: the inverter has its own self-consumption mode, and the MPC hands a step to
+    # it when its plan balances the house with the battery (see ``optimization.mpc``)
+    self_consumption_mode: bool = False
 
 
 @dataclass(frozen=True)
@@ -152,7 +156,10 @@ class Weights:
 
     w1: above-band slacks (rooms, tank), Huber; w2: below-band slacks, Huber;
     w3: squared SOC slacks (% ²); w4: squared tracking error (kW²) during a DSO request;
-    w_ev_departure: linear, per % of departure SOC missed (DESIGN §4 deviation 1).
+    w_ev_departure: linear, per % of departure SOC missed (DESIGN §4 deviation 1);
+    terminal_share: the energy stored at the horizon's end (battery, EV, tank; electric
+    equivalent) is credited at this share of the horizon's mean carbon intensity (0: no terminal
+    value, the paper; see ``optimization.problem``).
     """
 
     w1: float
@@ -161,6 +168,7 @@ class Weights:
     w4: float
     w_ev_departure: float
     huber_delta_k: float
+    terminal_share: float = 0.0
 
 
 BinarySteps = int | None  # number of leading steps with binaries; None = all steps

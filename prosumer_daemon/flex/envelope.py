@@ -24,6 +24,8 @@ from prosumer_daemon.flex.messages import FlexEnvelope
 from prosumer_daemon.optimization.envelope import SolvedBounds
 
 POWER_LEVEL_STEP_KW = 1.0
+#: how far past a power limit the committed power may lie and still widen it (rounding) [kW]
+ROUNDING_KW = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,8 +100,10 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBou
     lower = base_cum - (base_cum - lower) * (1.0 - r)
     upper[1:], lower[1:] = upper[1:] - m_e, lower[1:] + m_e
     upper, lower = np.maximum(upper, base_cum), np.minimum(lower, base_cum)
-    # the baseline itself is feasible: widen a limit that a rounding error puts past it
-    p_min, p_max = np.minimum(p_min, baseline), np.maximum(p_max, baseline)
+    # widen a limit that a rounding error puts past the baseline — no further: a plan that uses
+    # the battery's reserve (e.g. charging at full power) cannot be held in grid-target mode
+    p_min = np.minimum(p_min, np.maximum(baseline, p_min - ROUNDING_KW))
+    p_max = np.maximum(p_max, np.minimum(baseline, p_max + ROUNDING_KW))
     bands = compute_bands(upper, lower, base_cum, p_min, p_max, dt)
     levels = np.arange(np.floor(p_min.min()), np.ceil(p_max.max()) + POWER_LEVEL_STEP_KW / 2,
                        POWER_LEVEL_STEP_KW)

@@ -44,8 +44,8 @@ class ForecastSettings:
     carbon: str = "perfect"
     carbon_sigma_rel_per_sqrt_h: float = 0.03
     load_tau_h: float = 1.5
-    load_profile_days: int = 0
-    dhw_model: str = "week_ago"
+    load_profile_days: int = 14
+    dhw_model: str = "profile"
     dhw_profile_days: int = 21
     pv_model: str = "ghi"
 

@@ -21,10 +21,12 @@ from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import SolverFailed, SolverTimeout
 from prosumer_daemon.optimization.inputs import OcpInputs, prepare_inputs
-from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec
+from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec, stored_kwh
 
 # grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
 LEASE_GRACE = timedelta(minutes=5)
+#: planned import at or below this counts as "balanced by the battery" [kW]
+BALANCED_IMPORT_KW = 0.05
 
 
 def _quiet_highs_banner() -> None:
@@ -113,6 +115,8 @@ def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
     ocp.ev.drive.value = x.ev_drive_pct
     ocp.ev.target.value = np.nan_to_num(x.ev_target_pct[1:], nan=0.0)
     ocp.ci_dt.value = x.ci_g_per_kwh * ocp.grid.dt_h
+    ocp.terminal_g_per_kwh.value = (ocp.site.weights.terminal_share
+                                    * float(np.average(x.ci_g_per_kwh, weights=ocp.grid.dt_h)))
     ocp.p_fix.value = x.p_fix_kw
     ocp.p_pv_hat.value = x.p_pv_hat_kw
     ocp.inv_cop_sh.value = x.inv_cop_sh
@@ -176,12 +180,16 @@ def solve(ocp: OcpProblem, x: OcpInputs, *, time_limit_s: float | None = None,
     penalties = {k: p.exact_cost() for k, p in c.penalties.items()}
     penalties["ev_unserved_trip"] = float(_val(c.ev_unserved_g))
     dep_g = float(_val(c.ev_departure_g))
+    # the credit for the change in stored energy (the solver's objective has the end state only)
+    start_g = float(ocp.terminal_g_per_kwh.value) * stored_kwh(
+        ocp.site, x.soc_bat0_pct, x.soc_ev0_pct, x.t_dhw0_c)
+    terminal_g = float(_val(c.terminal_g)) - start_g
     report = SolveReport(
         status=status_txt, solver=name, wall_s=wall, solver_s=solver_s,
         update_s=max(wall - solver_s, 0.0), emissions_kg=emissions_g / 1000.0,
         penalties_g=penalties, ev_departure_penalty_g=dep_g,
-        objective_exact_g=emissions_g + sum(penalties.values()) + dep_g,
-        objective_solver_g=float(ocp.problem.value), mip_gap=gap,
+        objective_exact_g=emissions_g + sum(penalties.values()) + dep_g - terminal_g,
+        objective_solver_g=float(ocp.problem.value) + start_g, mip_gap=gap,
         n_binaries=ocp.n_binaries,
         message=("clamped " + ", ".join(x.clamped)) if x.clamped else "",
     )
@@ -215,17 +223,25 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     tr = ocp.tracking
     if tr is not None and tr.steps and tr.steps[0] == 0 and ocp.p_track is not None:
         target = float(ocp.p_track.value[0])
+    p_bat0 = float(p_bat_ch[0] + p_bat_ds[0])
+    # a step the plan balances with the battery (no import, the battery working) is handed to
+    # the inverter's own self-consumption mode: it follows the meter within seconds, so what
+    # the forecast missed inside the quarter hour is covered too (outside DSO windows)
+    self_consume = (site.battery.self_consumption_mode and target is None
+                    and float(_val(ocp.p_gtb)[0]) <= BALANCED_IMPORT_KW
+                    and abs(p_bat0) > BALANCED_IMPORT_KW)
     sp = Setpoints(
         phi_sh_kw={n: float(phi[i, 0]) for i, n in enumerate(names)},
         p_sh_kw=float(p_sh[0]),
         dhw_on=bool(z[0] >= 0.5),
         p_dhw_kw=float(site.dhw.p_max_kw if z[0] >= 0.5 else 0.0),
-        p_bat_kw=float(p_bat_ch[0] + p_bat_ds[0]),
+        p_bat_kw=p_bat0,
         p_ev_kw=float(p_ev_ch[0] + p_ev_ds[0]),
         p_pv_limit_kw=limit,
         valid_from_utc=x.t0_utc,
         valid_until_utc=x.t0_utc + dt0 + LEASE_GRACE,
         p_flex_target_kw=target,
+        battery_self_consumption=self_consume,
     )
     return Plan(
         controller=controller, t0_utc=x.t0_utc, starts_utc=starts, dt_h=grid.dt_h,

@@ -19,6 +19,14 @@ Physical bounds are hard in every solve (MPC, energy bounds, request verificatio
 that needs more energy than the EV holds is met by ``ev_unserved_trip_pct`` (at most the trip's
 own energy, penalised ``UNSERVED_WEIGHT`` × the departure weight), never by a negative SOC.
 
+Beyond the horizon (DESIGN §4 deviation 3): with ``Weights.terminal_share`` > 0 the objective
+credits the energy stored at the horizon's end — battery and EV SOC·capacity·η_ds, the tank's
+C·T/COP — at ``terminal_g_per_kwh`` (that share of the horizon's mean carbon intensity), so the
+plan does not empty its stores in the last hours because nothing after them is seen. Energy
+bought at a lower intensity than that value is kept, not burnt off. The solver's objective holds
+the credit for the end state; the reported objectives count the change from the initial state
+(the same correction as the experiment's ``emission_kg_corrected``).
+
 Indexing: states on boundaries 0..N (0 = measured), inputs on steps 0..N-1; a slack on boundary
 k+1 is weighted with the length of step k.
 """
@@ -63,6 +71,7 @@ class Costs:
     penalties: dict[str, SlackPenalty]
     ev_departure_g: cp.Expression
     ev_unserved_g: cp.Expression  # trip energy the EV cannot hold (SOC would go below 0 %)
+    terminal_g: cp.Expression  # credit for the energy stored at the horizon's end (≥ 0 value)
 
 
 class RoomsBlock:
@@ -207,6 +216,15 @@ class StorageBlock:
         return cons
 
 
+def stored_kwh(site: SiteParams, soc_bat_pct, soc_ev_pct, t_dhw_c):
+    """Energy held in battery, EV and tank as electricity [kWh] (SOC·capacity·η_ds, C·T/COP),
+    up to a constant: what the terminal value credits (numbers or cvxpy expressions)."""
+    d = site.dhw
+    return (soc_bat_pct * site.battery.capacity_kwh / 100.0 * site.battery.eta_ds
+            + soc_ev_pct * site.ev.capacity_kwh / 100.0 * site.ev.eta_ds
+            + t_dhw_c * (site.model_dt_min / 60.0) / d.b_k_per_kw / d.cop)
+
+
 @dataclass(frozen=True)
 class TrackingSpec:
     """Steps of the grid inside accepted DSO windows (structural: a change rebuilds).
@@ -283,15 +301,19 @@ class OcpProblem:
                 cons += self.bat.reserve(site, idx, with_taper=True)
         if reserve_all:
             cons += self.bat.reserve(site, np.arange(n), with_taper=False)
+        self.terminal_g_per_kwh = cp.Parameter(name="terminal_g_per_kwh", nonneg=True)
         self.costs = Costs(
             emissions_g=self.ci_dt @ self.p_gtb,
+            terminal_g=self.terminal_g_per_kwh * stored_kwh(site, self.bat.soc[n], self.ev.soc[n],
+                                                            self.dhw.t[n]),
             penalties=penalties,
             ev_departure_g=site.weights.w_ev_departure * cp.sum(self.ev.dep_slack),
             ev_unserved_g=UNSERVED_WEIGHT * site.weights.w_ev_departure
             * cp.sum(self.ev.unserved),
         )
         objective = (self.costs.emissions_g + sum(p.cost for p in penalties.values())
-                     + self.costs.ev_departure_g + self.costs.ev_unserved_g)
+                     + self.costs.ev_departure_g + self.costs.ev_unserved_g
+                     - self.costs.terminal_g)
         self.constraints = (self.rooms.constraints + self.dhw.constraints + self.bat.constraints
                             + self.ev.constraints + cons
                             + [pen_c for p in penalties.values() for pen_c in p.constraints])

@@ -156,6 +156,12 @@ class Cycle:
     def signals(self) -> list[str]:
         return state_signals(self.site)
 
+    @property
+    def problems(self) -> dict[str, str]:
+        """The sources with a problem now (historian, forecasts, envelope, ``device:…``,
+        ``write:…``, audit, journal): name → kind of problem (what was logged as lost)."""
+        return self._sources.active
+
     # --- phases ---------------------------------------------------------------------------
 
     async def run(self, t0_utc: datetime) -> CycleResult:
@@ -218,7 +224,7 @@ class Cycle:
                 res.source, res.setpoints = "rules", rules_plan.setpoints
                 res.report = res.report or rules_plan.report
         health = CycleHealth(mpc_ok=mpc_ok, previous_plan_valid=prev_sp is not None,
-                             rules_ok=rules_plan is not None, detail=detail)
+                             rules_ok=rules_plan is not None, detail=detail, blind=blind)
         if res.setpoints is not None:
             await timed("guard", self._guard, res)
         else:
@@ -301,8 +307,9 @@ class Cycle:
         limit = timedelta(seconds=self.options.max_blind_s)
         if any(t0 - t <= limit for t in self._measured_utc.values()):
             return ""
+        which = f" (none of the {len(self.signals)} state signals in the historian)"
         return (f"no plant state: no signal measured within {self.options.max_blind_s / 3600:g} h"
-                if self._measured_utc else "no plant state: no signal measured yet")
+                if self._measured_utc else "no plant state: no signal measured yet" + which)
 
     async def _forecast(self, t0: datetime) -> tuple[Forecasts | None, str]:
         """The forecasts, built in a worker thread (they read the historian's history, which
@@ -399,7 +406,8 @@ class Cycle:
                 res.device_errors[name] = f"{type(err).__name__}: {err}"
                 self._sources.update(f"device:{name}", f"unreachable: {err}", "source")
         health = CycleHealth(health.mpc_ok, health.previous_plan_valid, health.rules_ok,
-                             devices_reachable=reachable, detail=health.detail)
+                             devices_reachable=reachable, detail=health.detail,
+                             blind=health.blind)
         level, reason = self.ladder.decide(health)
         if level is Level.RELEASE or not res.values:
             if reachable:

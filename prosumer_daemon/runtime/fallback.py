@@ -44,6 +44,7 @@ class CycleHealth:
     rules_ok: bool
     devices_reachable: bool = True
     detail: str = ""
+    blind: str = ""  # why the plant state is unknown (neither MPC nor rules ran): named first
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,11 @@ def choose(health: CycleHealth) -> tuple[Level, str]:
     """The level for ``health`` and why (pure; the ladder adds only the memory)."""
     if not health.devices_reachable:
         return Level.RELEASE, "devices unreachable"
+    if health.blind:  # the cause, not the controllers that were never asked
+        why = f"{health.blind}; neither MPC nor rules ran"
+        if health.previous_plan_valid:
+            return Level.PREVIOUS_PLAN, why
+        return Level.RELEASE, f"{why}; no valid previous plan"
     failed = []
     for ok, level, what in ((health.mpc_ok, Level.MPC, "MPC plan failed"),
                             (health.previous_plan_valid, Level.PREVIOUS_PLAN,
@@ -91,7 +97,7 @@ class FallbackLadder:
     def decide(health: CycleHealth) -> tuple[Level, str]:
         """The level for ``health`` and why, with the detail (nothing remembered)."""
         level, reason = choose(health)
-        if health.detail and level is not Level.MPC:
+        if health.detail and level is not Level.MPC and health.detail != health.blind:
             reason = f"{reason} ({health.detail})"
         return level, reason
 

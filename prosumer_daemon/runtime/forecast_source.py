@@ -1,13 +1,17 @@
 """A ``ForecastSource`` for the cycle: ``forecasting.ForecastBuilder`` fed from the historian.
 
-Each call reads the last ``lookback`` (8 days: the DHW forecaster looks one week back) of the
+Each call reads the last ``lookback`` (default: the builder's ``ForecastSettings.lookback_days``,
+as far back as its load and DHW forecasters look) of the
 persistence signals (``p_fix_kw``, ``dhw_draw_l``, ``p_pv_kw``, ``t_amb_c``, ``ghi_w_per_m2``)
 with ``Historian.history``, snaps them onto the 15-min grid and calls ``ForecastBuilder.build``.
 Weather and carbon intensity come from the builder's ``inputs`` table (the demo: the shipped
-reference data with the emulated NWP errors; production: a forecast table, with
-``ForecastSettings.for_table``). When a history read fails (historian down), the column's last good
-rows are used for at most ``max_stale`` (2 h, the cycle's ``max_blind_s``); the forecast from them
-is persistence from an older point. Touches only the historian port.
+reference data with the emulated NWP errors); with ``inputs`` (a
+``runtime.forecast_sources.ForecastInputs``: Open-Meteo, Electricity Maps or the table, with
+their schedule, cache and fallbacks; production, with ``ForecastSettings.for_table``) that
+table is rebuilt every cycle from the sources, the weather climatology from this history.
+When a history read fails (historian down), the column's last good rows are used for at most
+``max_stale`` (2 h, the cycle's ``max_blind_s``); the forecast from them is persistence from an
+older point. Touches only the historian port.
 """
 
 from __future__ import annotations
@@ -31,8 +35,11 @@ class HistorianForecasts:
     plan every cycle."""
 
     def __init__(self, builder: ForecastBuilder, historian: Historian,
-                 lookback: timedelta = timedelta(days=8), ev_schedule: EvSchedule | None = None,
-                 max_stale: timedelta = timedelta(hours=2)):
+                 lookback: timedelta | None = None, ev_schedule: EvSchedule | None = None,
+                 max_stale: timedelta = timedelta(hours=2), inputs=None):
+        self.inputs = inputs  # ForecastInputs: weather and carbon from the forecast sources
+        if lookback is None:
+            lookback = timedelta(days=builder.settings.lookback_days)
         self.builder, self.historian, self.lookback = builder, historian, lookback
         self.ev_schedule = ev_schedule
         self.max_stale = max_stale
@@ -72,4 +79,7 @@ class HistorianForecasts:
     def __call__(self, t0_utc: datetime) -> Forecasts:
         if self.ev_schedule is not None:
             self.builder.sessions = self.ev_schedule.sessions()
-        return self.builder.build(t0_utc, self.history(t0_utc))
+        hist = self.history(t0_utc)
+        if self.inputs is not None:
+            self.builder.inputs = self.inputs.table(t0_utc, self.builder.n, hist)
+        return self.builder.build(t0_utc, hist)

@@ -97,12 +97,12 @@ def watchdog_interval_s(environ: Mapping[str, str] | None = None) -> float | Non
     return usec / 2e6 if usec > 0 else None
 
 
-def write_status(path: str | Path, *, last_cycle_utc: datetime | None, fallback_level: str,
-                 sources: Mapping[str, str | bool], extra: Mapping | None = None) -> None:
-    """Write the status file atomically. ``sources``: source name → "ok"/"stale"/… or a bool.
-    ``extra``: more JSON-serialisable fields (never secrets)."""
-    path = Path(path)
-    doc = {
+def status_document(*, last_cycle_utc: datetime | None, fallback_level: str,
+                    sources: Mapping[str, str | bool], extra: Mapping | None = None) -> dict:
+    """The status file's document (also what the status page shows as sources). ``sources``:
+    source name → "ok"/"stale"/… or a bool. ``extra``: more JSON-serialisable fields (never
+    secrets)."""
+    return {
         "last_cycle_utc": (last_cycle_utc.isoformat().replace("+00:00", "Z")
                            if last_cycle_utc is not None else None),
         "fallback_level": fallback_level,
@@ -110,6 +110,17 @@ def write_status(path: str | Path, *, last_cycle_utc: datetime | None, fallback_
                     for k, v in sources.items()},
         **(extra or {}),
     }
+
+
+def write_status(path: str | Path, *, last_cycle_utc: datetime | None = None,
+                 fallback_level: str = "", sources: Mapping[str, str | bool] | None = None,
+                 extra: Mapping | None = None, doc: Mapping | None = None) -> None:
+    """Write the status file atomically: ``doc`` (a ``status_document``), or one built from the
+    other arguments."""
+    path = Path(path)
+    if doc is None:
+        doc = status_document(last_cycle_utc=last_cycle_utc, fallback_level=fallback_level,
+                              sources=sources or {}, extra=extra)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o644)  # mkstemp makes 0600; the operator's tools read this file

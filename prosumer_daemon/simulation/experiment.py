@@ -83,6 +83,7 @@ class RunResult:
     departures: list[EvDeparture]
     wall_s: float
     flex: list[dict] | None = None
+    stage: FlexStage | None = None  # the envelope phase, when the run had DSO requests
 
 
 @dataclass
@@ -415,6 +416,6 @@ def run_experiment(scn: Scenario, site: SiteParams, twin_params: TwinParams,
             env_s = out.stage.agent.envelope_s
             k["envelope_s_median"] = float(np.median(env_s)) if env_s else None
         runs[c] = RunResult(controller=c, timeseries=df, kpis=k, departures=deps,
-                            wall_s=time.perf_counter() - t, flex=flex)
+                            wall_s=time.perf_counter() - t, flex=flex, stage=out.stage)
     return Experiment(scenario=scn, identification=ident.report, runs=runs,
                       history_wall_s=prep.history_wall_s)

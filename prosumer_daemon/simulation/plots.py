@@ -8,10 +8,16 @@ see :mod:`prosumer_daemon.simulation.kpis` for the column conventions) into four
   ambient temperature and irradiance (paper: fig:exp_result_sh_emission_nov);
 * ``dhw.png``     – domestic hot water: tank temperatures with band and draws, electric/thermal
   power with the planned on/off schedule against the carbon intensity (fig:exp_result_dhw_…);
-* ``storage.png`` – battery, EV (with presence), PV and uncontrolled load
-  (fig:exp_result_nonthermal_emission_nov);
-* ``grid.png``    – net grid exchange against the carbon intensity, export shaded
+* ``storage.png`` – battery SOC and battery power (separate panels), EV (with presence), PV
+  and uncontrolled load (fig:exp_result_nonthermal_emission_nov);
+* ``grid.png``    – net grid exchange against the carbon intensity, export shaded; its totals
+  (import, export, emission) are those of ``kpis.json`` (``grid_totals``: the per-minute import
+  and export of the plant, not the netted 15-min means the curve shows)
   (fig:exp_result_grid_emission_nov).
+
+Window openings (``window_open.<room>``, the share of a step with a window open) are marked as a
+strip at the foot of the room-temperature panel, and accepted DSO windows (``dso_windows``) are
+shaded on every panel. Legends sit to the right of the axes, never over the data.
 
 ``write_comparison_figure`` draws cumulative emissions and net grid power of several
 controllers (``--compare``).
@@ -39,9 +45,10 @@ from matplotlib.figure import Figure
 
 LOCAL_TZ = ZoneInfo("Europe/Zurich")
 DPI = 110
-WIDTH_IN = 12.0
+WIDTH_IN = 14.0
 ROW_IN = 2.2
 CI_LABEL = "CI [gCO₂/kWh]"
+DSO_COLOR = "tab:purple"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -96,16 +103,53 @@ def _carbon(ax: Axes, tm: _Time, df: pd.DataFrame) -> Axes:
     return tw
 
 
-def _legend(ax: Axes, *others: Axes, ncol: int = 4, loc: str = "upper left") -> None:
+def _legend(ax: Axes, *others: Axes, ncol: int = 1, loc: str = "upper left") -> None:
+    """One legend for ``ax`` and its twins, to the right of the axes (clear of a twin's y-axis
+    labels), so that it never covers data. ``ncol``/``loc`` are kept for callers; one column."""
+    del ncol, loc
     handles, labels = ax.get_legend_handles_labels()
     for o in others:
         h, lab = o.get_legend_handles_labels()
         handles += h
         labels += lab
-    if handles:
-        # on the last-drawn (twin) axes, so that no line is drawn over the legend
+    seen: dict[str, object] = {}
+    for h, lab in zip(handles, labels, strict=True):
+        seen.setdefault(lab, h)
+    if seen:
+        x = 1.08  # the same for every panel (clear of a twin's y-axis labels): aligned
         top = others[-1] if others else ax
-        top.legend(handles, labels, loc=loc, ncol=ncol, fontsize=8, framealpha=0.85)
+        top.legend(list(seen.values()), list(seen), loc="upper left", bbox_to_anchor=(x, 1.0),
+                   borderaxespad=0.0, ncol=1, fontsize=8, framealpha=0.9)
+
+
+def _dso(axes: list[Axes], windows) -> None:
+    """Shade each accepted DSO window (start_utc, end_utc, power_kw) on every panel."""
+    for ax in axes:
+        for k, (start, end, _power_kw) in enumerate(windows):
+            ax.axvspan(pd.Timestamp(start).tz_convert(LOCAL_TZ).to_pydatetime(),
+                       pd.Timestamp(end).tz_convert(LOCAL_TZ).to_pydatetime(),
+                       color=DSO_COLOR, alpha=0.12, lw=0,
+                       label="DSO window (accepted)" if k == 0 and ax is axes[0] else None)
+    if windows:
+        top = axes[0]
+        for start, end, power_kw in windows:
+            mid = pd.Timestamp(start) + (pd.Timestamp(end) - pd.Timestamp(start)) / 2
+            top.annotate(f"DSO {power_kw:+.1f} kW", (mid.tz_convert(LOCAL_TZ).to_pydatetime(),
+                                                      0.97),
+                         xycoords=("data", "axes fraction"), ha="center", va="top",
+                         fontsize=7, color=DSO_COLOR)
+
+
+def _windows_open(ax: Axes, tm: _Time, df: pd.DataFrame, rooms: list[str], colors) -> None:
+    """Window openings of each room as a strip at the foot of ``ax``."""
+    for r, col in zip(rooms, colors, strict=True):
+        frac = np.nan_to_num(_col(df, f"window_open.{r}"), nan=0.0)
+        if not np.any(frac > 0):
+            continue
+        mask = _run_mask(_ext(frac) > 0)
+        ax.fill_between(tm.edges, 0.0, 0.07, where=mask, step="post", color=col, alpha=0.75,
+                        lw=0, transform=ax.get_xaxis_transform(),
+                        label=f"window open, room {r}")
 
 
 def _figure(rows: int, tm: _Time, title: str) -> tuple[Figure, list[Axes]]:
@@ -155,8 +199,9 @@ def _kh_below(t: np.ndarray, lo: np.ndarray, dt_h: float) -> np.ndarray:
 # --------------------------------------------------------------------------- figures
 
 
-def _rooms(df: pd.DataFrame, rooms: list[str], tm: _Time, title: str, path: Path) -> Path:
+def _rooms(df: pd.DataFrame, rooms: list[str], tm: _Time, title: str, windows=()) -> Figure:
     fig, (a, b, c, d, e) = _figure(5, tm, title)
+    _dso([a, b, c, d, e], windows)
     cols = _colors(len(rooms))
     for r, col in zip(rooms, cols, strict=True):
         t = _col(df, f"t_room_c.{r}")
@@ -168,8 +213,9 @@ def _rooms(df: pd.DataFrame, rooms: list[str], tm: _Time, title: str, path: Path
         _step(b, tm, _col(df, f"phi_sh_kw.{r}"), color=col, lw=1.2, label=f"room {r}")
         _step(c, tm, _col(df, f"phi_sh_plan_kw.{r}"), color=col, lw=1.2, label=f"room {r}")
         d.plot(tm.end, _kh_below(t, lo, tm.dt_h), color=col, lw=1.3, label=f"room {r}")
-    a.set_title("(a) Room temperatures [°C] with comfort bands (shaded / dotted: lo–hi)",
-                loc="left", fontsize=10)
+    _windows_open(a, tm, df, rooms, cols)
+    a.set_title("(a) Room temperatures [°C] with comfort bands (shaded / dotted: lo–hi); "
+                "strip at the foot: a window open", loc="left", fontsize=10)
     a.set_ylabel("T [°C]")
     _legend(a, ncol=max(1, len(rooms)))
     b.set_title("(b) Delivered thermal power per room [kW]; dashed: carbon intensity",
@@ -194,11 +240,12 @@ def _rooms(df: pd.DataFrame, rooms: list[str], tm: _Time, title: str, path: Path
     e2.set_ylim(bottom=0)
     e.set_title("(e) Ambient temperature [°C] and irradiance [W/m²]", loc="left", fontsize=10)
     _legend(e, e2, ncol=2)
-    return _save(fig, path)
+    return fig
 
 
-def _dhw(df: pd.DataFrame, tm: _Time, title: str, path: Path) -> Path:
+def _dhw(df: pd.DataFrame, tm: _Time, title: str, windows=()) -> Figure:
     fig, (a, b) = _figure(2, tm, title)
+    _dso([a, b], windows)
     lo, hi = _col(df, "t_dhw_lo_c"), _col(df, "t_dhw_hi_c")
     a.fill_between(tm.end, lo, hi, color="tab:red", alpha=0.10, lw=0, step="pre",
                    label="band lo–hi")
@@ -231,30 +278,32 @@ def _dhw(df: pd.DataFrame, tm: _Time, title: str, path: Path) -> Path:
     b.set_title("(b) DHW power [kW]: delivered electric/thermal, planned on/off (shaded); "
                 "dashed: carbon intensity", loc="left", fontsize=10)
     _legend(b, _carbon(b, tm, df), ncol=4)
-    return _save(fig, path)
+    return fig
 
 
-def _storage(df: pd.DataFrame, tm: _Time, title: str, path: Path) -> Path:
-    fig, (a, b, c, d, e) = _figure(5, tm, title)
-    a.plot(tm.end, _col(df, "soc_bat_pct"), color="tab:green", lw=1.4, label="SOC")
+def _storage(df: pd.DataFrame, tm: _Time, title: str, windows=()) -> Figure:
+    fig, (a, a2, b, c, d, e) = _figure(6, tm, title)
+    _dso([a, a2, b, c, d, e], windows)
+    a.plot(tm.end, _col(df, "soc_bat_pct"), color="tab:green", lw=1.4, label="battery SOC")
     a.set_ylabel("SOC [%]")
     a.set_ylim(-2, 102)
-    a2 = a.twinx()
-    _step(a2, tm, _col(df, "p_bat_kw"), color="tab:blue", lw=1.2, label="power (delivered)")
+    a.set_title("(a) Battery SOC [%]", loc="left", fontsize=10)
+    _legend(a)
+
+    _step(a2, tm, _col(df, "p_bat_kw"), color="tab:blue", lw=1.2, label="delivered")
     _step(a2, tm, _col(df, "p_bat_cmd_kw"), color="tab:orange", lw=1.0, ls="--",
-          label="power (commanded)")
+          label="commanded")
     a2.axhline(0, color="grey", lw=0.6)
     a2.set_ylabel("P [kW]")
-    a.set_title("(a) Battery SOC [%] and power [kW] (+ charge / − discharge)", loc="left",
-                fontsize=10)
-    _legend(a, a2, ncol=3)
+    a2.set_title("(b) Battery power [kW] (+ charge / − discharge)", loc="left", fontsize=10)
+    _legend(a2)
 
     _step(b, tm, _col(df, "p_ev_kw"), color="tab:blue", lw=1.2, label="delivered")
     _step(b, tm, _col(df, "p_ev_cmd_kw"), color="tab:orange", lw=1.0, ls="--",
           label="commanded")
     b.axhline(0, color="grey", lw=0.6)
     b.set_ylabel("P [kW]")
-    b.set_title("(b) EV charging / discharging power [kW] (+ charge / − discharge)",
+    b.set_title("(c) EV charging / discharging power [kW] (+ charge / − discharge)",
                 loc="left", fontsize=10)
     _legend(b, ncol=2)
 
@@ -266,22 +315,22 @@ def _storage(df: pd.DataFrame, tm: _Time, title: str, path: Path) -> Path:
           label="connected (1) / away (0)")
     c2.set_ylim(-0.05, 1.05)
     c2.set_ylabel("connected [-]")
-    c.set_title("(c) EV SOC [%]; dashed: EV presence at the charger", loc="left", fontsize=10)
+    c.set_title("(d) EV SOC [%]; dashed: EV presence at the charger", loc="left", fontsize=10)
     _legend(c, c2, ncol=2)
 
     _step(d, tm, _col(df, "p_pv_kw"), color="goldenrod", lw=1.3, label="delivered")
     _step(d, tm, _col(df, "p_pv_forecast_kw"), color="tab:grey", lw=1.0, ls="--",
           label="forecast (first step)")
     d.set_ylabel("P [kW]")
-    d.set_title("(d) PV power [kW] (negative = generation)", loc="left", fontsize=10)
+    d.set_title("(e) PV power [kW] (negative = generation)", loc="left", fontsize=10)
     _legend(d, ncol=2, loc="lower left")
 
     _step(e, tm, _col(df, "p_fix_kw"), color="tab:brown", lw=1.2, label="uncontrolled load")
     e.set_ylabel("P [kW]")
     e.set_ylim(bottom=0)
-    e.set_title("(e) Uncontrolled (fixed) electric load [kW]", loc="left", fontsize=10)
+    e.set_title("(f) Uncontrolled (fixed) electric load [kW]", loc="left", fontsize=10)
     _legend(e, ncol=1)
-    return _save(fig, path)
+    return fig
 
 
 def _emission_kg(df: pd.DataFrame, dt_h: float) -> np.ndarray:
@@ -290,45 +339,63 @@ def _emission_kg(df: pd.DataFrame, dt_h: float) -> np.ndarray:
     return np.cumsum(np.nan_to_num(step, nan=0.0))
 
 
-def _grid(df: pd.DataFrame, tm: _Time, title: str, path: Path) -> Path:
+def grid_totals(df: pd.DataFrame, dt_h: float) -> dict[str, float]:
+    """Import, export [kWh] and emission [kg] as ``kpis.json`` has them: from the plant's
+    per-step means of its per-minute import ``p_gtb_kw`` and export ``p_btg_kw`` (not netted
+    within a step, unlike ``p_net_kw``)."""
+    imp, exp = _col(df, "p_gtb_kw"), _col(df, "p_btg_kw")
+    return {"import_kwh": float(np.nansum(imp) * dt_h),
+            "export_kwh": float(-np.nansum(exp) * dt_h),
+            "emission_kg": float(_emission_kg(df, dt_h)[-1])}
+
+
+def _grid(df: pd.DataFrame, tm: _Time, title: str, windows=()) -> Figure:
     fig, (a,) = _figure(1, tm, title)
-    fig.set_size_inches(WIDTH_IN, 3.2)
+    fig.set_size_inches(WIDTH_IN, 3.4)
+    _dso([a], windows)
     p = _col(df, "p_net_kw")
-    pe = _ext(p)
-    pz = np.nan_to_num(pe, nan=0.0)
-    a.fill_between(tm.edges, pz, 0, where=_run_mask(pz < 0), step="post",
-                   color="tab:green", alpha=0.3, lw=0, label="export")
-    a.fill_between(tm.edges, pz, 0, where=_run_mask(pz > 0), step="post",
-                   color="tab:blue", alpha=0.12, lw=0, label="import")
+    width = tm.dt / pd.Timedelta(days=1)
+    # the bars are the per-minute import and export (their areas are kpis.json's totals); a
+    # step with both has a bar each way, and the net line between them
+    a.bar(tm.start, np.nan_to_num(_col(df, "p_gtb_kw"), nan=0.0), width=width, align="edge",
+          color="tab:blue", alpha=0.18, lw=0, label="import (per-minute, mean)")
+    a.bar(tm.start, np.nan_to_num(_col(df, "p_btg_kw"), nan=0.0), width=width, align="edge",
+          color="tab:green", alpha=0.35, lw=0, label="export (per-minute, mean)")
     _step(a, tm, p, color="tab:blue", lw=1.2, label="net grid power")
     a.axhline(0, color="grey", lw=0.6)
     a.set_ylabel("P_net [kW]")
-    imp = np.nansum(np.clip(p, 0, None)) * tm.dt_h
-    exp = np.nansum(np.clip(p, None, 0)) * tm.dt_h
-    em = _emission_kg(df, tm.dt_h)[-1]
-    a.set_title(f"Net grid power [kW] (+ import / − export); dashed: carbon intensity — "
-                f"import {imp:.1f} kWh, export {-exp:.1f} kWh, emission {em:.2f} kgCO₂",
-                loc="left", fontsize=10)
+    tot = grid_totals(df, tm.dt_h)
+    a.set_title(f"Net grid power [kW], {tm.dt_h * 60:.0f}-min means (+ import / − export); "
+                f"dashed: carbon intensity. Totals as kpis.json (shaded: per-minute import / "
+                f"export): import {tot['import_kwh']:.2f} kWh, export {tot['export_kwh']:.2f} "
+                f"kWh, emission {tot['emission_kg']:.2f} kgCO₂", loc="left", fontsize=9)
     _legend(a, _carbon(a, tm, df), ncol=4)
-    return _save(fig, path)
+    return fig
 
 
 # --------------------------------------------------------------------------- public API
 
 
-def write_figures(df: pd.DataFrame, rooms: list[str], out_dir: Path,
-                  title: str = "") -> list[Path]:
-    """Write ``rooms.png``, ``dhw.png``, ``storage.png`` and ``grid.png`` into ``out_dir``
-    (created if needed) and return their paths in that order."""
-    out_dir = Path(out_dir)
+def run_figures(df: pd.DataFrame, rooms: list[str], title: str = "",
+                dso_windows=()) -> dict[str, Figure]:
+    """The figures of a run by file name (``rooms.png``, ``dhw.png``, ``storage.png``,
+    ``grid.png``), not yet laid out or saved. ``dso_windows``: accepted DSO windows as
+    (start_utc, end_utc, power_kw), shaded on every panel."""
     df = df.reset_index(drop=True)
     tm = _Time(df)
-    return [
-        _rooms(df, list(rooms), tm, title, out_dir / "rooms.png"),
-        _dhw(df, tm, title, out_dir / "dhw.png"),
-        _storage(df, tm, title, out_dir / "storage.png"),
-        _grid(df, tm, title, out_dir / "grid.png"),
-    ]
+    w = [(s, e, float(p)) for s, e, p in dso_windows]
+    return {"rooms.png": _rooms(df, list(rooms), tm, title, w),
+            "dhw.png": _dhw(df, tm, title, w),
+            "storage.png": _storage(df, tm, title, w),
+            "grid.png": _grid(df, tm, title, w)}
+
+
+def write_figures(df: pd.DataFrame, rooms: list[str], out_dir: Path,
+                  title: str = "", dso_windows=()) -> list[Path]:
+    """Write ``run_figures`` into ``out_dir`` (created if needed); their paths in that order."""
+    out_dir = Path(out_dir)
+    return [_save(fig, out_dir / name)
+            for name, fig in run_figures(df, rooms, title, dso_windows).items()]
 
 
 def write_comparison_figure(runs: dict[str, pd.DataFrame], out_path: Path) -> Path:

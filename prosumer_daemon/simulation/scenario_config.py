@@ -35,8 +35,8 @@ class ForecastSettingsModel(StrictModel):
     carbon: str = Field("perfect", pattern="^(perfect|noisy|history)$")
     carbon_sigma_rel_per_sqrt_h: float = Field(0.03, ge=0)
     load_tau_h: float = Field(1.5, gt=0)
-    load_profile_days: int = Field(0, ge=0, le=60)
-    dhw_model: str = Field("week_ago", pattern="^(week_ago|profile)$")
+    load_profile_days: int = Field(14, ge=0, le=60)
+    dhw_model: str = Field("profile", pattern="^(week_ago|profile)$")
     dhw_profile_days: int = Field(21, ge=1, le=60)
     pv_model: str = Field("ghi", pattern="^(ghi|poa)$")
 

@@ -161,6 +161,7 @@ def step_row(t0: datetime, rec: StepRecord, cmd: TwinCommand, inputs_row, fallba
         row[f"t_room_c.{r}"] = v
         row[f"phi_sh_kw.{r}"] = rec.phi_sh_kw[r]
         row[f"phi_sh_plan_kw.{r}"] = float(cmd.phi_sh_kw.get(r, 0.0))
+        row[f"window_open.{r}"] = float(rec.window_open_frac.get(r, 0.0))  # share of the step
     return row
 
 

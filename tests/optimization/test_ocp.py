@@ -310,3 +310,40 @@ def test_planning_margin_tightens_the_band_the_ocp_sees(milp):
     s2 = replace(s, dhw=replace(s.dhw, band=tank))
     plan = MpcController(s2).make_step(state(s2, t_dhw=52.0), forecasts(T0))
     assert np.all(plan.t_dhw_lo_c >= 49.0 - 1e-9)
+
+
+def test_terminal_value_keeps_free_pv_surplus_stored(relaxed):
+    """With a terminal value the plan stores PV surplus it cannot use inside the horizon
+    (without one, storing and exporting are worth the same: nothing); the credit is in the
+    exact objective."""
+    s = relaxed.site
+    t0 = datetime(2021, 11, 15, 6, 0, tzinfo=UTC)
+    fc = forecasts(t0, ci=np.full(96, 100.0), ghi=600.0)  # ≈ 5 kW of PV all horizon
+    st = state(s, soc_bat=40.0, t_dhw=50.0)
+    credit = MpcController(replace(s, weights=replace(s.weights, terminal_share=0.5)),
+                           mode="relaxed").make_step(st, fc)
+    assert credit.soc_bat_pct[-1] > 99.0
+    r = credit.report
+    without_credit = (r.emissions_kg * 1000.0 + sum(r.penalties_g.values())
+                      + r.ev_departure_penalty_g)
+    assert r.objective_exact_g < without_credit - 100.0
+    assert credit.report.objective_exact_g == pytest.approx(credit.report.objective_solver_g,
+                                                            rel=1e-3, abs=1.0)
+
+
+def test_balanced_steps_go_to_the_inverters_self_consumption_mode(relaxed):
+    """A first step the plan balances with the battery (no import) is handed to the inverter's
+    own mode when the site has it; a step that imports, or a site without the mode, is not."""
+    s = relaxed.site
+    t0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
+    high_now = forecasts(t0, ci=np.where(np.arange(96) < 8, 400.0, 100.0), ghi=0.0, p_fix=1.0)
+    st = state(s, soc_bat=80.0, t_room=22.5, t_dhw=56.0)
+    with_mode = replace(s, battery=replace(s.battery, self_consumption_mode=True))
+    plan = MpcController(with_mode, mode="relaxed").make_step(st, high_now)
+    assert plan.p_gtb_kw[0] <= 0.05 and plan.setpoints.p_bat_kw < -0.5
+    assert plan.setpoints.battery_self_consumption
+    assert not MpcController(s, mode="relaxed").make_step(st, high_now) \
+        .setpoints.battery_self_consumption
+    low_now = forecasts(t0, ci=np.where(np.arange(96) < 8, 20.0, 400.0), ghi=0.0, p_fix=1.0)
+    charging = MpcController(with_mode, mode="relaxed").make_step(state(s, soc_bat=30.0), low_now)
+    assert charging.p_gtb_kw[0] > 0.5 and not charging.setpoints.battery_self_consumption

@@ -102,5 +102,7 @@ def test_milp_vs_relaxation_objective_gap(hour):
     stt = default_state(s, fc)
     milp = MpcController(s, mode="milp").make_step(stt, fc).report
     rel = MpcController(s, mode="relaxed").make_step(stt, fc).report
-    assert rel.objective_exact_g <= milp.objective_exact_g * (1 + 1e-4)
-    assert milp.objective_exact_g <= rel.objective_exact_g * (1 + GAP_BOUND)
+    # relative to the emissions: the terminal credit can take the objective below zero
+    scale = max(abs(rel.objective_exact_g), rel.emissions_kg * 1000.0)
+    assert rel.objective_exact_g <= milp.objective_exact_g + 1e-4 * scale
+    assert milp.objective_exact_g <= rel.objective_exact_g + GAP_BOUND * scale

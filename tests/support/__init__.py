@@ -12,6 +12,8 @@ no test edits the import path.
 ``mutations``      Hypothesis strategies of hostile values and document mutations (fuzz tests)
 ``killable_loop``  a daemon-like loop run as ``python -m tests.support.killable_loop`` (SIGKILL
                    test)
+``browser``        headless chromium for the status page (skip locally, fail in CI when
+                   missing) and ``tools/status_screenshot.py`` as a module
 
 Assertions in these modules are rewritten by pytest (``tests/conftest.py``).
 """

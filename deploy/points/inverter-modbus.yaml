@@ -1,0 +1,1 @@
+../../config/points/inverter-modbus.example.yaml

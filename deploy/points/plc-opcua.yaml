@@ -1,0 +1,1 @@
+../../config/points/plc-opcua.example.yaml
