@@ -127,9 +127,12 @@ def historian_url_problem(cfg, environ=None) -> str:
         return ""  # engine_from_env names the bad URL (without its password)
     if url.get_backend_name() == "sqlite":
         db = url.database
-        if db in (None, "", ":memory:") or db.startswith("file:"):
+        if db in (None, "", ":memory:") or (db.startswith("file:") and (
+                "mode=memory" in db or db.split("?")[0] in ("file:", "file::memory:"))):
             return (f"the historian URL {url.render_as_string(hide_password=True)} is an "
                     "in-memory SQLite database: nothing is ever measured there")
+        if db.startswith("file:"):  # an SQLite URI naming a file
+            db = db[len("file:"):].split("?")[0]
         if not Path(db).is_absolute():
             return (f"the historian URL {url.render_as_string(hide_password=True)} names a "
                     "relative SQLite file (it would depend on the working directory): give an "

@@ -102,8 +102,8 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBou
     upper, lower = np.maximum(upper, base_cum), np.minimum(lower, base_cum)
     # widen a limit that a rounding error puts past the baseline — no further: a plan that uses
     # the battery's reserve (e.g. charging at full power) cannot be held in grid-target mode
-    p_min = np.minimum(p_min, np.maximum(baseline, p_min - ROUNDING_KW))
-    p_max = np.maximum(p_max, np.minimum(baseline, p_max + ROUNDING_KW))
+    p_min = np.where(baseline >= p_min - ROUNDING_KW, np.minimum(p_min, baseline), p_min)
+    p_max = np.where(baseline <= p_max + ROUNDING_KW, np.maximum(p_max, baseline), p_max)
     bands = compute_bands(upper, lower, base_cum, p_min, p_max, dt)
     levels = np.arange(np.floor(p_min.min()), np.ceil(p_max.max()) + POWER_LEVEL_STEP_KW / 2,
                        POWER_LEVEL_STEP_KW)

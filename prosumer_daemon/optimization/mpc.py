@@ -25,7 +25,7 @@ from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec, store
 
 # grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
 LEASE_GRACE = timedelta(minutes=5)
-#: planned import at or below this counts as "balanced by the battery" [kW]
+#: planned import (export) at or below this counts as "balanced by the battery" [kW]
 BALANCED_IMPORT_KW = 0.05
 
 
@@ -224,11 +224,14 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     if tr is not None and tr.steps and tr.steps[0] == 0 and ocp.p_track is not None:
         target = float(ocp.p_track.value[0])
     p_bat0 = float(p_bat_ch[0] + p_bat_ds[0])
-    # a step the plan balances with the battery (no import, the battery working) is handed to
-    # the inverter's own self-consumption mode: it follows the meter within seconds, so what
-    # the forecast missed inside the quarter hour is covered too (outside DSO windows)
+    # a step the plan balances with the battery (neither import nor export, the battery
+    # working) is handed to the inverter's own self-consumption mode: it follows the meter within
+    # seconds, so what the forecast missed inside the quarter hour is covered too (outside DSO
+    # windows). A step that imports or exports keeps its setpoint: the mode would drive the
+    # meter to zero, e.g. fill the battery the plan meant to keep for later.
     self_consume = (site.battery.self_consumption_mode and target is None
                     and float(_val(ocp.p_gtb)[0]) <= BALANCED_IMPORT_KW
+                    and float(_val(ocp.p_btg)[0]) >= -BALANCED_IMPORT_KW
                     and abs(p_bat0) > BALANCED_IMPORT_KW)
     sp = Setpoints(
         phi_sh_kw={n: float(phi[i, 0]) for i, n in enumerate(names)},

@@ -580,3 +580,9 @@ class Cycle:
                 await r.device.close()
             except Exception as err:  # closing is best effort
                 self.log.warning("device_close_failed", device=r.device.name, error=str(err))
+        closer = getattr(self.forecast_source, "close", None)  # e.g. HTTP clients, archive
+        if closer is not None:
+            try:
+                closer()
+            except Exception as err:
+                self.log.warning("forecast_close_failed", error=str(err))

@@ -76,6 +76,11 @@ class HistorianForecasts:
                     hist.put(ts.to_pydatetime(), **{col: v})
         return hist
 
+    def close(self) -> None:
+        """Close the forecast sources' clients (the cycle's ``close``)."""
+        if self.inputs is not None:
+            self.inputs.close()
+
     def __call__(self, t0_utc: datetime) -> Forecasts:
         if self.ev_schedule is not None:
             self.builder.sessions = self.ev_schedule.sessions()

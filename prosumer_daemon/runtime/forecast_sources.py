@@ -170,6 +170,9 @@ class ForecastInputs:
         if missing:
             raise InputError(f"forecast inputs: no source for {', '.join(missing)}")
         self.inputs = {k: _Input(k, s, p) for k, (s, p) in sources.items()}
+        # ``table`` runs in the cycle's forecast worker; a timed-out one may still be inside
+        # when the next cycle calls again: one at a time
+        self._lock = threading.Lock()
         self.archive = archive
         self.fetch_budget_s, self.fetch_horizon_h = float(fetch_budget_s), float(fetch_horizon_h)
         self.log = logger if logger is not None else structlog.get_logger(
@@ -277,8 +280,10 @@ class ForecastInputs:
         try:
             for inp in self.inputs.values():
                 since = t0 - inp.policy.max_age
+                # only this input's quantities: two inputs may share a source name (one table)
+                wanted = set(inp.source.quantities)
                 rows = [r for r in self.archive.rows(since, t0 + 7 * DAY, inp.source.name)
-                        if since <= r[2] <= t0]
+                        if since <= r[2] <= t0 and r[1] in wanted]
                 if rows and inp.last is None:
                     issued = max(r[2] for r in rows)
                     vals: dict[str, dict[datetime, float]] = {}
@@ -305,7 +310,10 @@ class ForecastInputs:
         """The inputs for ``[t0, t0 + n·15 min)`` (module docstring). ``history``: the cycle's
         ``forecasting.builder.History`` (the weather climatology reads it). InputError when an
         input has nothing at all (no forecast, no climatology / history, no constant)."""
-        t0 = t0.astimezone(UTC)
+        with self._lock:
+            return self._table(t0.astimezone(UTC), n, history)
+
+    def _table(self, t0: datetime, n: int, history) -> pd.DataFrame:
         self.refresh(t0)
         idx = pd.date_range(t0, periods=n, freq=QUARTER_HOUR)
         frames = []
@@ -325,6 +333,8 @@ class ForecastInputs:
         if inp.last is not None and age <= inp.policy.max_age:
             cols, shifted = {}, 0
             for q in inp.last.values:
+                if q not in inp.source.quantities:
+                    continue
                 cols[q], k = _lookup(inp.last, q, idx, shifts=(0, 1, 2))
                 shifted = max(shifted, k)
             frame = pd.DataFrame(cols, index=idx)

@@ -20,8 +20,10 @@
 
 ``snapshot()`` is the page's data document (plain JSON types, times ISO UTC); ``metrics()`` the
 metric values (``prosumer_daemon.app.metrics`` turns them into Prometheus families).
-The board is touched only from the event loop thread (after a cycle, and by the HTTP handlers
-on the same loop), so it needs no lock. Touches nothing but the historian port (``meter``).
+The board itself is written and read only on the event loop thread (after a cycle, and by the
+HTTP handlers on the same loop); what it copies from the FlexService may still be changed by an
+envelope phase that timed out in its worker thread, so ``record`` tolerates a collection
+changing under it. Touches nothing but the historian port (``meter``).
 """
 
 from __future__ import annotations

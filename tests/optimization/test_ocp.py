@@ -326,9 +326,14 @@ def test_terminal_value_keeps_free_pv_surplus_stored(relaxed):
     r = credit.report
     without_credit = (r.emissions_kg * 1000.0 + sum(r.penalties_g.values())
                       + r.ev_departure_penalty_g)
-    assert r.objective_exact_g < without_credit - 100.0
-    assert credit.report.objective_exact_g == pytest.approx(credit.report.objective_solver_g,
-                                                            rel=1e-3, abs=1.0)
+    # the credit by hand: 0.5 × 100 g/kWh × the change in stored electricity equivalent
+    d, bat, ev = s.dhw, s.battery, s.ev
+    stored = ((credit.soc_bat_pct[-1] - 40.0) * bat.capacity_kwh / 100 * bat.eta_ds
+              + (credit.soc_ev_pct[-1] - credit.soc_ev_pct[0]) * ev.capacity_kwh / 100 * ev.eta_ds
+              + (credit.t_dhw_c[-1] - 50.0) * 0.25 / d.b_k_per_kw / d.cop)
+    assert stored > 5.0
+    assert r.objective_exact_g == pytest.approx(without_credit - 0.5 * 100.0 * stored, abs=1.0)
+    assert r.objective_exact_g == pytest.approx(r.objective_solver_g, rel=1e-3, abs=1.0)
 
 
 def test_balanced_steps_go_to_the_inverters_self_consumption_mode(relaxed):
@@ -344,6 +349,11 @@ def test_balanced_steps_go_to_the_inverters_self_consumption_mode(relaxed):
     assert plan.setpoints.battery_self_consumption
     assert not MpcController(s, mode="relaxed").make_step(st, high_now) \
         .setpoints.battery_self_consumption
+    # PV surplus beyond what the battery takes: the plan exports, the step keeps its setpoint
+    sunny = forecasts(t0, ci=np.full(96, 100.0), ghi=1500.0, p_fix=0.3)
+    full_sun = MpcController(with_mode, mode="relaxed").make_step(state(s, soc_bat=30.0), sunny)
+    assert full_sun.p_btg_kw[0] < -0.5 and full_sun.setpoints.p_bat_kw > 0.5
+    assert not full_sun.setpoints.battery_self_consumption
     low_now = forecasts(t0, ci=np.where(np.arange(96) < 8, 20.0, 400.0), ghi=0.0, p_fix=1.0)
     charging = MpcController(with_mode, mode="relaxed").make_step(state(s, soc_bat=30.0), low_now)
     assert charging.p_gtb_kw[0] > 0.5 and not charging.setpoints.battery_self_consumption

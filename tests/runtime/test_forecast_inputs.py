@@ -228,6 +228,28 @@ def test_the_archive_keeps_every_forecast_and_seeds_a_restart(tmp_path):
                                                      for k in range(N)])
 
 
+def test_a_restart_with_one_table_for_both_inputs_gives_each_its_own_columns(tmp_path):
+    """The shipped default: weather and carbon from the same table (one source name). Seeded
+    from the archive after a restart, each input takes only its own quantities."""
+    arch = SqlForecastArchive(make_engine(f"sqlite:///{tmp_path / 'fc.sqlite'}"))
+
+    def both(q, t):
+        return diurnal(t, 120, 30) if q == "ci_g_per_kwh" else weather_fn(q, t)
+
+    def sources():
+        return (Scripted("table", ("t_amb_c", "ghi_w_per_m2"), both),
+                Scripted("table", ("ci_g_per_kwh",), both))
+
+    hist = history_of(t0=T0 + timedelta(hours=1))
+    inputs, _, _ = make(*sources(), archive=arch)
+    inputs.table(T0, N, hist)
+    w2, c2 = sources()
+    inputs2, _, _ = make(w2, c2, archive=arch)
+    w2.fail = c2.fail = ForecastFetchError("down", "unreachable")
+    tab = inputs2.table(T0 + Q, N, hist)
+    assert sorted(tab.columns) == ["ci_g_per_kwh", "ghi_w_per_m2", "t_amb_c"]
+
+
 def test_audit_records_say_what_the_forecasts_were_made_of():
     inputs, w, c = make()
     audit = AnnotatedAudit(FakeAudit(), inputs)
