@@ -27,7 +27,7 @@ bench: $(BIN)/.installed
 	$(BIN)/python benchmarks/bench_mpc.py --json bench.json
 
 ## the peer table (issue 13): our MPC, EMHASS and both baselines on the reference week. EMHASS
-## lives in its own venv (.venv-peer, the optional extra `peer`), never in .venv; ≈ 15 min
+## lives in its own venv (.venv-peer, the optional extra `peer`), never in .venv; ≈ 45 min
 PEER_VENV ?= .venv-peer
 $(PEER_VENV)/bin/.installed: pyproject.toml
 	$(PYTHON) -m venv $(PEER_VENV)

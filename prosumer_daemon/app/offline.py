@@ -90,8 +90,8 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
     import json
     from dataclasses import replace
 
-    from prosumer_daemon.simulation.experiment import run_experiment
-    from prosumer_daemon.simulation.kpis import reduction_pct
+    from prosumer_daemon.simulation.experiment import BASELINES, run_experiment
+    from prosumer_daemon.simulation.kpis import reduction_pct, reductions
     from prosumer_daemon.simulation.scenario_config import load_scenario
     from prosumer_daemon.simulation.twin import load_twin_config
 
@@ -118,11 +118,12 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
         "controllers": {},
     }
     # the headline baseline is the stronger of the two (lower storage-corrected emission)
-    bases = [exp.runs[b] for b in ("baseline", "selfconsumption") if b in exp.runs]
-    base = min(bases, key=lambda r: r.kpis["emission_kg_corrected"]) if bases else None
-    if base is not None:
-        doc["stronger_baseline"] = base.controller
-    perf = exp.runs.get("perfect")
+    red = reductions({name: run.kpis for name, run in exp.runs.items()}, BASELINES)
+    stronger = next((e["stronger_baseline"] for e in red.values() if "stronger_baseline" in e),
+                    None)
+    base = None if stronger is None else exp.runs[stronger]
+    if stronger is not None:
+        doc["stronger_baseline"] = stronger
     for name, run in exp.runs.items():
         folder = out if len(exp.runs) == 1 else out / name
         folder.mkdir(parents=True, exist_ok=True)
@@ -133,24 +134,11 @@ def simulate(scenario: str, controllers: tuple[str, ...], out_dir: str | Path, *
         run.timeseries.to_csv(folder / "timeseries.csv", index=False)
         figures(run.timeseries, rooms, folder, f"{scn.name}: {name}",
                 accepted_windows(run.stage))
-        entry = {"kpis": k}
-        for b in bases:
-            entry[f"reduction_corrected_vs_{b.controller}_pct"] = reduction_pct(
-                k["emission_kg_corrected"], b.kpis["emission_kg_corrected"])
-        if base is not None:
-            # vs the stronger baseline (``stronger_baseline``)
-            entry["reduction_vs_baseline_pct"] = reduction_pct(k["emission_kg"],
-                                                               base.kpis["emission_kg"])
+        entry = {"kpis": k, **red[name]}
+        if base is not None:  # the average footprint, vs the stronger baseline
             bf, cf = base.kpis["avg_footprint_g_per_kwh"], k["avg_footprint_g_per_kwh"]
-            entry["footprint_reduction_vs_baseline_pct"] = (
+            entry["footprint_reduction_vs_stronger_pct"] = (
                 reduction_pct(cf, bf) if bf and cf else None)
-            entry["reduction_vs_baseline_corrected_pct"] = reduction_pct(
-                k["emission_kg_corrected"], base.kpis["emission_kg_corrected"])
-        if perf is not None:
-            entry["gap_to_perfect_pct"] = -reduction_pct(k["emission_kg"],
-                                                         perf.kpis["emission_kg"])
-            entry["gap_to_perfect_corrected_pct"] = -reduction_pct(
-                k["emission_kg_corrected"], perf.kpis["emission_kg_corrected"])
         doc["controllers"][name] = entry
     (out / "identification.json").write_text(json.dumps(exp.identification, indent=1) + "\n")
     if len(exp.runs) > 1:

@@ -49,8 +49,8 @@ def comparison_table(doc: dict) -> str:
         ("DHW K·h", 8, lambda k, e: k["dhw_violation_kh"], num(".2f")),
         ("EV short kWh", 12, lambda k, e: k["ev_departure_shortfall_kwh"], num(".2f")),
     ]
-    optional = [("vs baseline", 11, "reduction_vs_baseline_pct"),
-                ("corr.", 8, "reduction_vs_baseline_corrected_pct"),
+    optional = [("vs baseline", 11, "reduction_vs_stronger_pct"),
+                ("corr.", 8, "reduction_corrected_vs_stronger_pct"),
                 ("vs perfect", 10, "gap_to_perfect_pct")]
     entries = doc["controllers"]
     for head, width, key in optional:

@@ -7,8 +7,8 @@ The ``mpc`` run carries an envelope phase that computes the production envelope
 (``flex.agent.FlexAgent.publish_envelope``: both energy-bound solves and the bands around the
 cycle's own plan, state and realistic forecasts) **only at the chosen instants** — computing it
 every cycle would triple the run's cost — and publishes it nowhere (no DSO: no request ever
-changes a plan, so the KPIs are those of ``simulate``). The other controllers run through
-``experiment.run_controller`` unchanged.
+changes a plan, so the KPIs are those of ``simulate``). Every controller runs through
+``experiment.run_controller``.
 
 Returns a JSON-able record (``run_building``): per controller the KPIs of ``kpis.json``, the
 reductions of ``comparison.json`` (vs both baselines, raw and storage-corrected), the envelopes
@@ -30,26 +30,20 @@ from pathlib import Path
 import numpy as np
 
 from prosumer_daemon.config import load_site_config
-from prosumer_daemon.control.baseline import RuleBasedController
 from prosumer_daemon.domain.timegrid import QUARTER_HOUR
 from prosumer_daemon.flex.agent import FlexAgent
 from prosumer_daemon.optimization.mpc import MpcController
-from prosumer_daemon.runtime.cycle import Cycle, CycleOptions
 from prosumer_daemon.simulation.experiment import (
     BASELINES,
-    ControllerRun,
-    forecaster,
     prepare,
     run_controller,
 )
 from prosumer_daemon.simulation.kpis import (
     kpis,
-    reduction_pct,
+    reductions,
     storage_corrected,
-    stored_change_kwh,
 )
 from prosumer_daemon.simulation.scenario_config import load_scenario
-from prosumer_daemon.simulation.testbed import ClosedLoop, NullLog, TwinHistorian
 from prosumer_daemon.simulation.twin import load_twin_config
 
 
@@ -73,32 +67,6 @@ class InstantEnvelopes:
         return plan, {"envelope_id": str(env.message.envelope_id)}
 
 
-async def run_mpc_with_envelopes(site, twin, scn, inputs, sessions, hist, field, site_id: str,
-                                 instants_utc) -> tuple[ControllerRun, InstantEnvelopes]:
-    """``experiment.run_controller("mpc", …)`` with the envelope phase ``InstantEnvelopes``."""
-    historian = TwinHistorian(hist)
-    fb = forecaster("mpc", site, scn, inputs, sessions, twin)
-    rules = RuleBasedController(site)
-    controller = MpcController(site)
-    stage = InstantEnvelopes(site, controller, site_id, instants_utc)
-    ports = field(site)
-    cycle = Cycle(site, historian=historian, forecasts=lambda t0: fb.build(t0, historian.hist),
-                  controller=controller, rules=rules, guard=ports.guard, routes=ports.routes,
-                  envelope=stage, options=CycleOptions(site_id=site_id), logger=NullLog())
-    loop = ClosedLoop(site, twin, inputs, historian.write, ports.plant, baseline="")
-    first = twin.state()
-    t0 = scn.start_utc
-    try:
-        while t0 < scn.end_utc:
-            await loop.slot(t0, cycle.run)
-            t0 += QUARTER_HOUR
-    finally:
-        await cycle.close()
-    df = loop.table()
-    return (ControllerRun(df, loop.tracker.departures, None,
-                          stored_change_kwh(twin.params, first, twin.state(), df)), stage)
-
-
 def _json_safe(v):
     if isinstance(v, dict):
         return {str(k): _json_safe(x) for k, x in v.items()}
@@ -109,29 +77,6 @@ def _json_safe(v):
     if isinstance(v, float) and not np.isfinite(v):
         return None
     return v
-
-
-def reductions(runs: dict[str, dict]) -> dict[str, dict]:
-    """Per controller: reduction of emission vs each baseline present (raw and corrected), vs
-    the stronger one (lower corrected emission), and the gap to ``perfect``."""
-    bases = [b for b in BASELINES if b in runs]
-    stronger = min(bases, key=lambda b: runs[b]["emission_kg_corrected"]) if bases else None
-    out = {}
-    for name, k in runs.items():
-        e = {}
-        for b in bases:
-            e[f"reduction_vs_{b}_pct"] = reduction_pct(k["emission_kg"], runs[b]["emission_kg"])
-            e[f"reduction_corrected_vs_{b}_pct"] = reduction_pct(
-                k["emission_kg_corrected"], runs[b]["emission_kg_corrected"])
-        if stronger is not None:
-            e["stronger_baseline"] = stronger
-            e["reduction_vs_stronger_pct"] = e[f"reduction_vs_{stronger}_pct"]
-            e["reduction_corrected_vs_stronger_pct"] = e[f"reduction_corrected_vs_{stronger}_pct"]
-        if "perfect" in runs:
-            e["gap_to_perfect_pct"] = -reduction_pct(k["emission_kg"],
-                                                     runs["perfect"]["emission_kg"])
-        out[name] = e
-    return out
 
 
 def run_building(payload: dict, field) -> dict:
@@ -173,22 +118,25 @@ def _experiment(scenario: Path, payload: dict, field) -> dict:
     runs, walls, envelopes = {}, {}, {}
     for c in controllers:
         t = time.perf_counter()
-        if c == "mpc":
-            out, stage = asyncio.run(run_mpc_with_envelopes(
-                ident.site, copy.deepcopy(prep.twin), scn, prep.inputs, prep.sessions,
-                copy.deepcopy(prep.hist), field, payload["building"], instants))
-            envelopes = stage.messages
-        else:
-            out = asyncio.run(run_controller(
-                c, ident.site, copy.deepcopy(prep.twin), scn, prep.inputs, prep.sessions,
-                copy.deepcopy(prep.hist), field, scn.start_utc, scn.end_utc))
+        stages = []
+
+        def at_instants(controller, s=ident.site, made=stages):
+            made.append(InstantEnvelopes(s, controller, payload["building"], instants))
+            return made[-1]
+
+        out = asyncio.run(run_controller(
+            c, ident.site, copy.deepcopy(prep.twin), scn, prep.inputs, prep.sessions,
+            copy.deepcopy(prep.hist), field, scn.start_utc, scn.end_utc,
+            envelope=at_instants if c == "mpc" else None))
+        if stages:
+            envelopes = stages[0].messages
         k = kpis(out.table, rooms, QUARTER_HOUR.total_seconds() / 3600, out.departures)
         k.update(storage_corrected(k, out.table, out.stored))
         k["wall_s"] = time.perf_counter() - t
         k["ev_departure_details"] = [d.__dict__ for d in out.departures]
         runs[c] = k
         walls[c] = k["wall_s"]
-    return {"controllers": runs, "reductions": reductions(runs), "envelopes": envelopes,
+    return {"controllers": runs, "reductions": reductions(runs, BASELINES), "envelopes": envelopes,
             "identification": ident.report, "history_wall_s": prep.history_wall_s,
             "rooms": rooms,
             "scenario": {"start_utc": scn.start_utc.isoformat(),

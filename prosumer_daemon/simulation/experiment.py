@@ -181,11 +181,13 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
                          inputs: pd.DataFrame, sessions: list[EvSession], hist: History,
                          field: FieldFactory, t_start: datetime, t_end: datetime, *,
                          dso: EmulatedDso | None = None, check_rejections: bool = False,
+                         envelope: Callable | None = None,
                          progress: Callable[[int], None] | None = None) -> ControllerRun:
     """One controller from ``t_start`` to ``t_end`` in the closed loop (``testbed``): the
     production ``Cycle`` over the twin's historian and the ``field`` devices; ``baseline`` is
     the rule-based controller as the cycle's controller; with ``dso``, the envelope phase
-    (``FlexStage``) answers its requests. ``hist`` is filled as the historian would be."""
+    (``FlexStage``) answers its requests; ``envelope(controller)`` builds another envelope phase
+    (the fleet's envelopes at chosen instants). ``hist`` is filled as the historian would be."""
     historian = TwinHistorian(hist)
     fb = forecaster(name, site, scn, inputs, sessions, twin)
     baseline = name in BASELINES
@@ -196,6 +198,8 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
         stage = FlexStage(site, controller, dso, site_id=dso.site_id, historian=historian,
                           logger=NullLog())
         dso.checker = stage.agent.feasible_hard if check_rejections else None
+    elif envelope is not None and not baseline:
+        stage = envelope(controller)
     ports = field(site)
     cycle = Cycle(site, historian=historian, forecasts=lambda t0: fb.build(t0, historian.hist),
                   controller=controller, rules=rules, guard=ports.guard, routes=ports.routes,
@@ -208,7 +212,7 @@ async def run_controller(name: str, site: SiteParams, twin: DigitalTwin, scn: Sc
     try:
         while t0 < t_end:
             await loop.slot(t0, cycle.run)
-            if stage is not None:
+            if dso is not None and stage is not None:
                 dso.timings(stage.response_s)
             t0 += QUARTER_HOUR
             if progress:

@@ -83,6 +83,34 @@ def reduction_pct(value: float, reference: float) -> float:
     return 100.0 * (reference - value) / reference if reference else float("nan")
 
 
+def reductions(runs: dict[str, dict],
+               baselines: tuple[str, ...] = ("baseline", "selfconsumption")
+               ) -> dict[str, dict]:
+    """Per controller (``runs``: name → kpis): reduction of emission vs each baseline present
+    (raw and storage-corrected), vs the stronger one (lower corrected emission), and the gap to
+    ``perfect`` (raw and corrected); ``simulate``'s comparison and the fleet table share it."""
+    bases = [b for b in baselines if b in runs]
+    stronger = min(bases, key=lambda b: runs[b]["emission_kg_corrected"]) if bases else None
+    out = {}
+    for name, k in runs.items():
+        e = {}
+        for b in bases:
+            e[f"reduction_vs_{b}_pct"] = reduction_pct(k["emission_kg"], runs[b]["emission_kg"])
+            e[f"reduction_corrected_vs_{b}_pct"] = reduction_pct(
+                k["emission_kg_corrected"], runs[b]["emission_kg_corrected"])
+        if stronger is not None:
+            e["stronger_baseline"] = stronger
+            e["reduction_vs_stronger_pct"] = e[f"reduction_vs_{stronger}_pct"]
+            e["reduction_corrected_vs_stronger_pct"] = e[f"reduction_corrected_vs_{stronger}_pct"]
+        if "perfect" in runs:
+            e["gap_to_perfect_pct"] = -reduction_pct(k["emission_kg"],
+                                                     runs["perfect"]["emission_kg"])
+            e["gap_to_perfect_corrected_pct"] = -reduction_pct(
+                k["emission_kg_corrected"], runs["perfect"]["emission_kg_corrected"])
+        out[name] = e
+    return out
+
+
 def stored_change_kwh(params, start, end, df: pd.DataFrame) -> dict[str, float]:
     """The change in stored energy from twin state ``start`` to ``end`` (``TwinState``), as the
     electricity it took or would take: rooms (air and slab) C·ΔT and the tank C·ΔT divided by the
