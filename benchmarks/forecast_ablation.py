@@ -51,6 +51,7 @@ VARIANTS: dict[str, tuple] = {
                                                       "battery.self_consumption_mode": True}),
     "oracle load": (PREVIOUS, ("load",), PREVIOUS_SITE),
     "default": ({}, (), {}),
+    "default + overheating weight w1 400": ({}, (), {"weights.w1": 400.0}),
     "default + carbon from history": ({"carbon": "history"}, (), {}),
     "default + carbon noisy": ({"carbon": "noisy"}, (), {}),
     "perfect + previous": ({}, (), PREVIOUS_SITE, "perfect"),
