@@ -52,6 +52,7 @@ VARIANTS: dict[str, tuple] = {
     "oracle load": (PREVIOUS, ("load",), PREVIOUS_SITE),
     "default": ({}, (), {}),
     "default + overheating weight w1 400": ({}, (), {"weights.w1": 400.0}),
+    "default + overheating weight w1 1000": ({}, (), {"weights.w1": 1000.0}),
     "default + carbon from history": ({"carbon": "history"}, (), {}),
     "default + carbon noisy": ({"carbon": "noisy"}, (), {}),
     "perfect + previous": ({}, (), PREVIOUS_SITE, "perfect"),
