@@ -27,7 +27,7 @@ import socket
 import struct
 import time
 
-from adapters.sim.proxy import FreezableProxy
+from adapters.sim.proxy import FreezableProxy, free_port
 
 MODES = ("pass", "latency", "blackhole", "reset", "refuse")
 _LOOPBACK = ("127.0.0.1", "localhost", "::1")
@@ -79,9 +79,7 @@ class FaultProxy(FreezableProxy):
         port is reserved for later (a free one is picked and released)."""
         if self.mode == "refuse":
             if not (port or self.port):
-                with socket.socket() as s:
-                    s.bind((self.host, 0))
-                    self.port = s.getsockname()[1]
+                self.port = free_port()
             return self.port
         return await super().start(port)
 

@@ -21,13 +21,7 @@ from pathlib import Path
 from adapters.modbus.codec import decode, encode
 from adapters.points import PointMap, from_raw, to_raw
 from adapters.sim.fault_proxy import FaultProxy
-
-
-def free_port() -> int:
-    """A currently free TCP port on 127.0.0.1."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from adapters.sim.proxy import free_port
 
 
 class _SimBase:

@@ -10,6 +10,39 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
+import random
+import socket
+import time
+from pathlib import Path
+
+_PORTS = random.Random(os.getpid() ^ time.time_ns())
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_port() -> int:
+    """A currently free TCP port on 127.0.0.1, picked at random *below* the kernel's ephemeral
+    range: the port is bound later (and again after a restart), and a port-0 bind of any other
+    process (a second test worker, a client) can never take it in between, as it could take a
+    port the kernel handed out."""
+    low = _ephemeral_low()
+    for _ in range(200):
+        port = _PORTS.randint(max(1024, low - 12000), low - 1)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket() as s:  # that range is full: whatever the kernel gives
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 class FreezableProxy:
@@ -37,7 +70,18 @@ class FreezableProxy:
 
     async def start(self, port: int = 0) -> int:
         """Listen on ``port`` (0: a free one, or the previous one after a stop); returns it."""
-        self._server = await asyncio.start_server(self._handle, self.host, port or self.port or 0)
+        if port or self.port:
+            self._server = await asyncio.start_server(self._handle, self.host,
+                                                      port or self.port)
+        else:  # a port below the ephemeral range, so it is still ours after a restart
+            for attempt in range(5):
+                try:
+                    self._server = await asyncio.start_server(self._handle, self.host,
+                                                              free_port())
+                    break
+                except OSError:
+                    if attempt == 4:
+                        raise
         self.port = self._server.sockets[0].getsockname()[1]
         return self.port
 
