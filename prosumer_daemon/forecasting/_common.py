@@ -98,3 +98,11 @@ def mean_observed(rows: np.ndarray, default) -> np.ndarray:
     count = seen.sum(axis=0)
     total = np.where(seen, rows, 0.0).sum(axis=0)
     return np.where(count > 0, total / np.maximum(count, 1), default)
+
+
+def time_of_day_profile(series: pd.Series, t0: pd.Timestamp, days: int) -> np.ndarray:
+    """The mean of each quarter hour of the day over the last ``days`` days before ``t0`` (96
+    values, slot 0 at t0's time of day); NaN where a slot was never observed."""
+    recent = series[series.index >= t0 - days * STEPS_PER_DAY * STEP].dropna()
+    slot = ((recent.index - t0) / STEP).astype(int) % STEPS_PER_DAY
+    return recent.groupby(slot).mean().reindex(range(STEPS_PER_DAY)).to_numpy(float)

@@ -29,6 +29,7 @@ from prosumer_daemon.forecasting._common import (
     history_before,
     issue_time,
     lead_random_walk,
+    time_of_day_profile,
     truth_window,
 )
 
@@ -75,10 +76,9 @@ class CarbonForecaster:
         if len(hist) == 0 or hist.index[0] > t0 - days * STEPS_PER_DAY * STEP:
             raise InputError(f"carbon-intensity history before {t0.isoformat()} spans less "
                              f"than {days} days")
-        recent = hist[hist.index >= t0 - days * STEPS_PER_DAY * STEP]
-        slot = ((recent.index - t0) / STEP).astype(int) % STEPS_PER_DAY
-        profile = recent.groupby(slot).mean().reindex(range(STEPS_PER_DAY))
-        profile = profile.fillna(float(recent.mean())).to_numpy(float)
+        profile = time_of_day_profile(hist, t0, days)
+        recent_mean = float(hist[hist.index >= t0 - days * STEPS_PER_DAY * STEP].mean())
+        profile = np.where(np.isfinite(profile), profile, recent_mean)
         k = np.arange(n)
         base = profile[k % STEPS_PER_DAY]
         anomaly = float(hist.iloc[-1]) - profile[(-1) % STEPS_PER_DAY]

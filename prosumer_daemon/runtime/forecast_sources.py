@@ -58,6 +58,7 @@ import structlog
 
 from prosumer_daemon.domain.timegrid import QUARTER_HOUR, iso_utc
 from prosumer_daemon.errors import InputError
+from prosumer_daemon.forecasting._common import time_of_day_profile
 from prosumer_daemon.forecasting.carbon import CarbonForecaster
 from prosumer_daemon.ports import (
     AuditRecord,
@@ -532,8 +533,7 @@ def climatology(history, t0: datetime, idx: pd.DatetimeIndex, days: int) -> pd.D
         if s.empty:
             raise InputError(f"weather climatology: no {q} measured in the last {days} d before "
                              f"{iso_utc(t0)}")
-        slot = ((s.index - pd.Timestamp(t0)) / QUARTER_HOUR).astype(int) % steps
-        prof = s.groupby(slot).mean().reindex(range(steps))
+        prof = pd.Series(time_of_day_profile(s, pd.Timestamp(t0), days))
         tiled = pd.concat([prof, prof, prof], ignore_index=True).interpolate(limit_direction="both")
         prof = tiled.iloc[steps:2 * steps].to_numpy(float)
         cols[q] = prof[np.arange(len(idx)) % steps]
