@@ -30,16 +30,24 @@ class EvDeparture:
     shortfall_kwh: float
 
 
-def kpis(df: pd.DataFrame, rooms: list[str], dt_h: float,
-         departures: list[EvDeparture] | None = None) -> dict:
-    """The KPI dictionary (keys as the virtual experiment's kpis.json)."""
+def grid_totals(df: pd.DataFrame, dt_h: float) -> dict[str, float]:
+    """Import, export [kWh] and emission [kg] of a run's table: the per-step means of the
+    plant's per-minute import ``p_gtb_kw`` and export ``p_btg_kw`` (not netted within a step,
+    unlike ``p_net_kw``), the import at the step's carbon intensity."""
     ci = df["ci_g_per_kwh"].to_numpy(float)
     imp = df["p_gtb_kw"].to_numpy(float)
     exp = df["p_btg_kw"].to_numpy(float)
+    return {"import_kwh": float(np.sum(imp) * dt_h), "export_kwh": float(-np.sum(exp) * dt_h),
+            "emission_kg": float(np.sum(ci * imp) * dt_h / 1000.0)}
+
+
+def kpis(df: pd.DataFrame, rooms: list[str], dt_h: float,
+         departures: list[EvDeparture] | None = None) -> dict:
+    """The KPI dictionary (keys as the virtual experiment's kpis.json)."""
     pv = df["p_pv_kw"].to_numpy(float)
-    emission_kg = float(np.sum(ci * imp) * dt_h / 1000.0)
-    import_kwh = float(np.sum(imp) * dt_h)
-    export_kwh = float(-np.sum(exp) * dt_h)
+    grid = grid_totals(df, dt_h)
+    emission_kg, import_kwh, export_kwh = (grid["emission_kg"], grid["import_kwh"],
+                                           grid["export_kwh"])
     pv_kwh = float(-np.sum(pv) * dt_h)
     consumed = import_kwh + pv_kwh - export_kwh
     comfort, overheat = {}, {}

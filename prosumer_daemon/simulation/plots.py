@@ -43,6 +43,8 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from prosumer_daemon.simulation.kpis import grid_totals
+
 LOCAL_TZ = ZoneInfo("Europe/Zurich")
 DPI = 110
 WIDTH_IN = 14.0
@@ -337,16 +339,6 @@ def _emission_kg(df: pd.DataFrame, dt_h: float) -> np.ndarray:
     """Cumulative emission [kg] = Σ ci·import·Δt / 1000; NaN steps count as zero."""
     step = _col(df, "ci_g_per_kwh") * _col(df, "p_gtb_kw") * dt_h / 1000.0
     return np.cumsum(np.nan_to_num(step, nan=0.0))
-
-
-def grid_totals(df: pd.DataFrame, dt_h: float) -> dict[str, float]:
-    """Import, export [kWh] and emission [kg] as ``kpis.json`` has them: from the plant's
-    per-step means of its per-minute import ``p_gtb_kw`` and export ``p_btg_kw`` (not netted
-    within a step, unlike ``p_net_kw``)."""
-    imp, exp = _col(df, "p_gtb_kw"), _col(df, "p_btg_kw")
-    return {"import_kwh": float(np.nansum(imp) * dt_h),
-            "export_kwh": float(-np.nansum(exp) * dt_h),
-            "emission_kg": float(_emission_kg(df, dt_h)[-1])}
 
 
 def _grid(df: pd.DataFrame, tm: _Time, title: str, windows=()) -> Figure:

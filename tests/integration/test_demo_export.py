@@ -14,7 +14,7 @@ import pytest
 from prosumer_daemon import app as root
 from prosumer_daemon.flex.figure import envelope_figure
 from prosumer_daemon.flex.messages import FlexEnvelope
-from prosumer_daemon.simulation.plots import grid_totals
+from prosumer_daemon.simulation.kpis import grid_totals
 
 pytestmark = pytest.mark.slow  # the demo daemon against the real simulated servers
 

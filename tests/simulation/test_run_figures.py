@@ -8,8 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from prosumer_daemon.simulation.kpis import kpis
-from prosumer_daemon.simulation.plots import DSO_COLOR, grid_totals, run_figures
+from prosumer_daemon.simulation.kpis import grid_totals, kpis
+from prosumer_daemon.simulation.plots import DSO_COLOR, run_figures
 
 ROOMS = ["272", "273", "274"]
 N = 96
