@@ -505,13 +505,29 @@ def _band_limits(loc: Loc, band: tuple[float, float], limits: tuple[float, float
     return problems
 
 
+def _longest_hot_minutes(rules) -> int:
+    """The longest stretch of the week the given weekly rules cover without a break: rules that
+    touch are one stretch (a rule split at midnight, as the schedule format asks)."""
+    week = 7 * 1440
+    spans = sorted((d * 1440 + r.start, d * 1440 + r.end) for r in rules for d in r.days)
+    merged: list[list[int]] = []
+    for a, b in spans:
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    if len(merged) > 1 and merged[-1][1] >= week and merged[0][0] == 0:  # Sunday → Monday
+        merged[0][0] = merged.pop()[0] - week
+    return max((b - a for a, b in merged), default=0)
+
+
 def _legionella(dhw: DhwConfig) -> list[tuple[Loc, str, Any]]:
     """The tank's weekly Legionella rule: required unless ``dhw.legionella.disabled``."""
     if dhw.legionella is not None and dhw.legionella.disabled:
         return []
     weekly = dhw.band.weekly
     hot = [i for i, r in enumerate(weekly) if r.band[0] >= LEGIONELLA_MIN_C]
-    if any(weekly[i].end - weekly[i].start >= LEGIONELLA_MIN_MINUTES for i in hot):
+    if _longest_hot_minutes([weekly[i] for i in hot]) >= LEGIONELLA_MIN_MINUTES:
         return []
     off = ('; or, if the tank is disinfected otherwise, switch the rule off with '
            'dhw.legionella: {disabled: true, reason: "…"}')

@@ -198,3 +198,21 @@ def test_a_rejection_is_summarised_until_a_good_version_is_in_force(tmp_path):
     path.write_text(TEXT, encoding="utf-8")  # reverted: the good version again
     reloader.poll()
     assert reloader.summary() == "" and reloader.rejected is None and reloader.version == version
+
+
+def test_a_legionella_rule_split_at_midnight_counts_as_one(tmp_path):
+    """The schedule format asks a rule across midnight to be split; the two halves together
+    hold the tank hot long enough (30 + 30 min), each alone would not."""
+    from prosumer_daemon.config import load_site_config
+
+    text = Path("config/site.example.yaml").read_text().replace(
+        '      - {days: [sun], from: "04:00", to: "06:00", band: [59.0, 60.0]}',
+        '      - {days: [sat], from: "23:30", to: "24:00", band: [59.0, 60.0]}\n'
+        '      - {days: [sun], from: "00:00", to: "00:30", band: [59.0, 60.0]}')
+    path = tmp_path / "site.yaml"
+    path.write_text(text)
+    assert load_site_config(path).dhw.band.rules[0].lo_c == 59.0
+    short = text.replace('from: "00:00", to: "00:30"', 'from: "00:10", to: "00:30"')
+    path.write_text(short)
+    with pytest.raises(ConfigError, match="less than 60 min"):
+        load_site_config(path)
