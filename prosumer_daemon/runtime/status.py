@@ -380,6 +380,9 @@ class StatusBoard:
             "cycles": [c.to_dict() for c in self.cycles],
             "signals": [{"name": k, "ok": not v, "detail": v} for k, v in self.signals.items()],
             "sources": self.sources(),
+            # the forecast inputs the plan stands on when degraded (status.json's, issue 14)
+            "plan_level": self.status_doc.get("plan_level"),
+            "degraded_inputs": dict(self.status_doc.get("degraded_inputs") or {}),
             "plan": self.plan, "dso": self.dso, "config": dict(self.config),
             "totals": self.totals(),
         }

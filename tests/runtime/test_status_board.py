@@ -211,6 +211,20 @@ def test_site_config_view_keeps_the_last_rejected_edit(site):
     assert value(fams, "prosumer_config_reloads") == 1
 
 
+def test_the_page_data_says_which_forecast_inputs_are_degraded(site):
+    cycle, *_ = make(site)
+    board = StatusBoard("t", [])
+    res = run(cycle, T0)
+    board.record(res, status_doc={"sources": {}})
+    snap = board.snapshot()
+    assert snap["degraded_inputs"] == {} and snap["plan_level"] is None
+    board.record(res, status_doc={"sources": {}, "plan_level": "mpc (degraded inputs: weather)",
+                                  "degraded_inputs": {"weather": "climatology of 7 d"}})
+    snap = board.snapshot()
+    assert snap["plan_level"] == "mpc (degraded inputs: weather)"
+    assert snap["degraded_inputs"] == {"weather": "climatology of 7 d"}
+
+
 def _commitment(start, hours, power, state):
     rid = uuid.uuid4()
     return SimpleNamespace(key=rid, start=start, end=start + timedelta(hours=hours),

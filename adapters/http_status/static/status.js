@@ -308,6 +308,11 @@
       " · version " + doc.version + " · updated " + fmt(doc.generated_utc, true),
       stale ? el("span", { "class": "badge bad" }, " not refreshed: " + stale) : null]);
     if (last && last.reason) add(head, el("div", { "class": "reason" }, last.reason));
+    var degraded = doc.degraded_inputs ? Object.keys(doc.degraded_inputs) : [];
+    if (degraded.length) {
+      add(head, el("div", { "class": "reason" }, "Planned on degraded inputs: " +
+        degraded.map(function (k) { return k + " (" + doc.degraded_inputs[k] + ")"; }).join("; ")));
+    }
     var app = document.getElementById("app");
     app.textContent = "";
     [planSection, cyclesSection, healthSection, dsoSection, configSection, totalsSection]
