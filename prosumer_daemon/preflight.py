@@ -156,7 +156,7 @@ def require_historian_url(config: str | Path, environ=None) -> None:
 
 def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
     """The newest sample of every signal the cycle reads (one SELECT per table; read-only)."""
-    from adapters.historian_sql import SqlHistorian, engine_from_env, load_mapping
+    from adapters.historian_sql import SqlHistorian, engine_for, load_mapping
 
     mapping = load_mapping(cfg.historian)
     c = mapping.connection
@@ -164,9 +164,7 @@ def check_historian(cfg, site, now_utc: datetime) -> list[PointCheck]:
     if problem:
         return [PointCheck("historian", "(connection)", "", "", None, "", problem)]
     try:
-        engine = engine_from_env(c.url, url_env=c.url_env, password_env=c.password_env,
-                                 credentials_env=c.credentials_env,
-                                 connect_timeout_s=c.connect_timeout_s)
+        engine = engine_for(c)
     except ProsumerError as err:
         return [PointCheck("historian", "(connection)", "", "", None, "", _problem(err))]
     from prosumer_daemon.runtime.cycle import state_signals

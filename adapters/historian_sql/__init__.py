@@ -11,7 +11,12 @@
 """
 
 from adapters.historian_sql.audit import SqlAuditStore
-from adapters.historian_sql.connection import engine_from_env, make_engine, resolve_url
+from adapters.historian_sql.connection import (
+    engine_for,
+    engine_from_env,
+    make_engine,
+    resolve_url,
+)
 from adapters.historian_sql.errors import StorageError
 from adapters.historian_sql.historian import SqlHistorian
 from adapters.historian_sql.mapping import HistorianMapping, load_mapping, parse_mapping
@@ -22,6 +27,7 @@ __all__ = [
     "SqlAuditStore",
     "SqlHistorian",
     "StorageError",
+    "engine_for",
     "engine_from_env",
     "load_mapping",
     "make_engine",

@@ -13,7 +13,8 @@ credentials file; nothing else. Secrets never come from YAML:
 Every message this package produces passes through ``redact``; engines are created with
 ``hide_parameters=True`` so bound values do not appear in SQLAlchemy's error text either.
 
-Public API: ``resolve_url``, ``make_engine``, ``engine_from_env``, ``redact``, ``storage_error``.
+Public API: ``resolve_url``, ``make_engine``, ``engine_from_env``, ``engine_for``, ``redact``,
+``storage_error``.
 """
 
 from __future__ import annotations
@@ -131,6 +132,14 @@ def make_engine(url: URL | str, connect_timeout_s: float = 5.0) -> Engine:
             f"{redact(str(err), [secret])}",
             [("url", "driver not available")],
         ) from None
+
+
+def engine_for(conn) -> Engine:
+    """The engine of a mapping's ``connection`` or ``audit`` block (its url, the environment
+    variables it names and its connect timeout)."""
+    return engine_from_env(conn.url, url_env=conn.url_env, password_env=conn.password_env,
+                           credentials_env=conn.credentials_env,
+                           connect_timeout_s=conn.connect_timeout_s)
 
 
 def engine_from_env(

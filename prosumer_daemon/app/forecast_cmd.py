@@ -134,7 +134,8 @@ def write_png(results: list[SourceResult], path: Path) -> None:
 def skill(config: str | Path, since: datetime, until: datetime | None = None,
           lead_step_h: float = 1.0) -> list[dict]:
     """The archived forecasts scored per lead time (module docstring)."""
-    from adapters.historian_sql import SqlHistorian, engine_from_env, load_mapping
+    from adapters.forecast.series import floor_quarter
+    from adapters.historian_sql import SqlHistorian, engine_for, load_mapping
 
     cfg = load_daemon_config(config)
     archive = forecast_archive(cfg)
@@ -146,17 +147,11 @@ def skill(config: str | Path, since: datetime, until: datetime | None = None,
     measured: dict[str, dict[datetime, float]] = {}
     quantities = {q for _, q, *_ in rows}
     mapping = load_mapping(cfg.historian)
-    c = mapping.connection
-    historian = SqlHistorian(engine_from_env(c.url, url_env=c.url_env,
-                                             password_env=c.password_env,
-                                             credentials_env=c.credentials_env,
-                                             connect_timeout_s=c.connect_timeout_s), mapping)
+    historian = SqlHistorian(engine_for(mapping.connection), mapping)
     for q in sorted(quantities & {"t_amb_c", "ghi_w_per_m2"}):
         acc: dict[datetime, list[float]] = {}
         for t, v in historian.history(q, since, until):
-            t = t.astimezone(UTC)
-            key = t.replace(minute=t.minute - t.minute % 15, second=0, microsecond=0)
-            acc.setdefault(key, []).append(float(v))
+            acc.setdefault(floor_quarter(t), []).append(float(v))
         measured[q] = {t: sum(v) / len(v) for t, v in acc.items()}
     obs = archive.rows(since - timedelta(days=1), until, kind="observed")
     for _, q, _issued, valid, v in obs:

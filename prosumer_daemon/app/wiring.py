@@ -67,7 +67,7 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     from adapters.dso.channels import Channels
     from adapters.dso.files import FileChannel
     from adapters.ev_schedule import EvSchedule
-    from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_from_env, load_mapping
+    from adapters.historian_sql import SqlAuditStore, SqlHistorian, engine_for, load_mapping
     from adapters.journal import FileWriteJournal
     from adapters.points import load_point_map
     from prosumer_daemon.forecasting.builder import ForecastBuilder, ForecastSettings
@@ -81,13 +81,9 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     cfg = load_daemon_config(config)
     site = load_site(cfg.site)
     mapping = load_mapping(cfg.historian)
-    c, a = mapping.connection, mapping.audit
-    engine = engine_from_env(c.url, url_env=c.url_env, password_env=c.password_env,
-                             credentials_env=c.credentials_env,
-                             connect_timeout_s=c.connect_timeout_s)
-    audit_engine = engine if a is None else engine_from_env(
-        a.url, url_env=a.url_env, password_env=a.password_env, credentials_env=a.credentials_env,
-        connect_timeout_s=a.connect_timeout_s)
+    a = mapping.audit
+    engine = engine_for(mapping.connection)
+    audit_engine = engine if a is None else engine_for(a)
     audit = SqlAuditStore(audit_engine, "prosumer_audit" if a is None else a.table,
                           retention_days=None if a is None else a.retention_days)
     historian = SqlHistorian(engine, mapping)
