@@ -208,3 +208,4 @@ flex:                          # flexibility envelope and DSO requests (optional
                                # room at first; raised from measured delivery shortfalls
   plan_tolerance_share: 0.5    # plans hold a window within this share of its tolerance
   battery_reserve_kw: 1.5      # grid-target mode: battery power kept free both ways in windows
+  comfort_margin_k: 0.3        # rooms planned this far above their band in windows and rebound

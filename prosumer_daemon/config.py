@@ -369,6 +369,7 @@ class FlexConfig(StrictModel):
                                                  "must be in (0, 1]")] = 0.5
     battery_reserve_kw: Annotated[Num, require(lambda v: 0 <= v <= 10,
                                                "must be in [0, 10] kW")] = 1.5
+    comfort_margin_k: Annotated[Num, require(lambda v: 0 <= v <= 2, "must be in [0, 2] K")] = 0.3
 
 
 class SiteConfig(StrictModel):
@@ -717,7 +718,8 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         energy_margin_kwh=cfg.flex.energy_margin_kwh,
                         energy_margin_rel=cfg.flex.energy_margin_rel,
                         plan_tolerance_share=cfg.flex.plan_tolerance_share,
-                        battery_reserve_kw=cfg.flex.battery_reserve_kw),
+                        battery_reserve_kw=cfg.flex.battery_reserve_kw,
+                        comfort_margin_k=cfg.flex.comfort_margin_k),
     )
 
 

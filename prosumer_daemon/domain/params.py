@@ -214,6 +214,9 @@ class FlexParams:
     ``battery_reserve_kw``: with ``grid_target_mode``, the battery power a plan keeps free in each
     direction on window steps (and the energy bounds on every step), so the inverter's loop can
     absorb what the other assets do differently from the plan within a quarter hour.
+    ``comfort_margin_k``: from a window's start to its end plus the rebound horizon, the MPC and
+    the verification plan the rooms this much above their lower bound (soft, like the bound):
+    a reserve against disturbances the plan cannot see while the power is held.
     """
 
     rho_h: float = 6.0
@@ -228,6 +231,7 @@ class FlexParams:
     energy_margin_rel: float = 0.1
     plan_tolerance_share: float = 0.5
     battery_reserve_kw: float = 1.5
+    comfort_margin_k: float = 0.3
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ fall back. The problem is built once per (site, grid, mode) and re-solved with n
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import datetime, timedelta
 
 import cvxpy as cp
@@ -20,7 +20,7 @@ from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
 from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import SolverFailed, SolverTimeout
-from prosumer_daemon.optimization.inputs import OcpInputs, prepare_inputs
+from prosumer_daemon.optimization.inputs import MIN_PLAN_WIDTH_K, OcpInputs, prepare_inputs
 from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec, stored_kwh
 
 # grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
@@ -123,6 +123,26 @@ def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
     ocp.big_m.value = x.big_m_kw
 
 
+def with_flex_margin(site: SiteParams, grid: TimeGrid, x: OcpInputs, windows) -> OcpInputs:
+    """The rooms' lower bounds raised by ``flex.comfort_margin_k`` from each window's start to
+    its end plus the rebound horizon (kept ``MIN_PLAN_WIDTH_K`` below the upper bound, never
+    below the bound itself): while the power is held, the rooms start from a reserve against
+    what the plan does not see (an opened window). Soft like every comfort bound."""
+    m = site.flex.comfort_margin_k
+    if m <= 0 or not windows:
+        return x
+    rebound = timedelta(hours=site.flex.rebound_horizon_h)
+    times = grid.boundaries(x.t0_utc)
+    mask = np.array([any(w.start_utc <= t <= w.end_utc + rebound for w in windows)
+                     for t in times])
+    if not mask.any():
+        return x
+    lo = x.t_room_lo_c.copy()
+    raised = np.minimum(lo[:, mask] + m, x.t_room_hi_c[:, mask] - MIN_PLAN_WIDTH_K)
+    lo[:, mask] = np.maximum(raised, lo[:, mask])
+    return replace(x, t_room_lo_c=lo)
+
+
 def _val(expr, shape=None) -> np.ndarray:
     v = expr.value if hasattr(expr, "value") else expr
     if v is None:
@@ -203,9 +223,12 @@ def _failed_report(solver: str, wall: float, message: str) -> SolveReport:
                        message=message)
 
 
-def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller: str) -> Plan:
-    """Read the solved trajectories into a Plan with its first-step setpoints."""
+def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller: str,
+                 bands: OcpInputs | None = None) -> Plan:
+    """Read the solved trajectories into a Plan with its first-step setpoints; the plan's
+    comfort bounds come from ``bands`` (default ``x``: the inputs solved with)."""
     site, grid = ocp.site, ocp.grid
+    bands = bands or x
     names = site.room_names
     t_room = _val(ocp.rooms.t)
     phi = np.maximum(_val(ocp.rooms.phi), 0.0)
@@ -229,7 +252,9 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     # seconds, so what the forecast missed inside the quarter hour is covered too (outside DSO
     # windows). A step that imports or exports keeps its setpoint: the mode would drive the
     # meter to zero, e.g. fill the battery the plan meant to keep for later.
-    self_consume = (site.battery.self_consumption_mode and target is None
+    # Not while a DSO window is in the horizon: the mode would spend (or fill) the battery the
+    # verified plan keeps for the window.
+    self_consume = (site.battery.self_consumption_mode and (tr is None or not tr.steps)
                     and float(_val(ocp.p_gtb)[0]) <= BALANCED_IMPORT_KW
                     and float(_val(ocp.p_btg)[0]) >= -BALANCED_IMPORT_KW
                     and abs(p_bat0) > BALANCED_IMPORT_KW)
@@ -256,8 +281,8 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
         ev_connected=x.ev_avail, p_pv_kw=p_pv, p_pv_forecast_kw=x.p_pv_hat_kw,
         p_fix_kw=x.p_fix_kw, p_gtb_kw=np.maximum(_val(ocp.p_gtb), 0.0),
         p_btg_kw=np.minimum(_val(ocp.p_btg), 0.0), ci_g_per_kwh=x.ci_g_per_kwh,
-        t_room_lo_c={n: x.t_room_lo_c[i] for i, n in enumerate(names)},
-        t_room_hi_c={n: x.t_room_hi_c[i] for i, n in enumerate(names)},
+        t_room_lo_c={n: bands.t_room_lo_c[i] for i, n in enumerate(names)},
+        t_room_hi_c={n: bands.t_room_hi_c[i] for i, n in enumerate(names)},
         t_dhw_lo_c=x.t_dhw_lo_c, t_dhw_hi_c=x.t_dhw_hi_c,
         soc_bat_min_pct=site.battery.soc_min_pct, soc_ev_min_pct=site.ev.soc_min_pct,
         ev_target_soc_pct=x.ev_target_pct, setpoints=sp, report=report,
@@ -343,10 +368,12 @@ class MpcController:
         x = prepare_inputs(self.site, self.grid, state, forecasts)
         self.last_inputs = x
         ocp = self.ocp
+        xs = x
         if ocp.p_track is not None:
             ocp.p_track.value = power
-        report, _ = solve(ocp, x, warm_start=self.warm_start)
-        return extract_plan(ocp, x, report, self.name)
+            xs = with_flex_margin(self.site, self.grid, x, self.windows)
+        report, _ = solve(ocp, xs, warm_start=self.warm_start)
+        return extract_plan(ocp, xs, report, self.name, bands=x)
 
     def verify(self, state: PlantState, forecasts: Forecasts, window: TrackingWindow,
                tolerance_kw: float, accepted=None) -> Plan:
@@ -362,6 +389,7 @@ class MpcController:
             raise ValueError("the window does not overlap the horizon")
         ocp = OcpProblem(self.site, grid, self.mode, TrackingSpec(steps, tolerance_kw))
         x = prepare_inputs(self.site, grid, state, forecasts)
+        xs = with_flex_margin(self.site, grid, x, windows)
         ocp.p_track.value = power
-        report, _ = solve(ocp, x, warm_start=False)
-        return extract_plan(ocp, x, report, self.name)
+        report, _ = solve(ocp, xs, warm_start=False)
+        return extract_plan(ocp, xs, report, self.name, bands=x)

@@ -357,3 +357,48 @@ def test_balanced_steps_go_to_the_inverters_self_consumption_mode(relaxed):
     low_now = forecasts(t0, ci=np.where(np.arange(96) < 8, 20.0, 400.0), ghi=0.0, p_fix=1.0)
     charging = MpcController(with_mode, mode="relaxed").make_step(state(s, soc_bat=30.0), low_now)
     assert charging.p_gtb_kw[0] > 0.5 and not charging.setpoints.battery_self_consumption
+
+
+def test_no_self_consumption_hand_over_while_a_dso_window_is_in_the_horizon(relaxed):
+    """The mode would spend the battery the verified plan keeps for the window: with an
+    accepted window later in the horizon the same balanced step keeps its setpoint."""
+    from prosumer_daemon.optimization.mpc import TrackingWindow
+
+    s = replace(relaxed.site, battery=replace(relaxed.site.battery, self_consumption_mode=True))
+    t0 = datetime(2021, 11, 15, 17, 0, tzinfo=UTC)
+    fc = forecasts(t0, ci=np.where(np.arange(96) < 8, 400.0, 100.0), ghi=0.0, p_fix=1.0)
+    st = state(s, soc_bat=80.0, t_room=22.5, t_dhw=56.0)
+    ctl = MpcController(s, mode="relaxed")
+    assert ctl.make_step(st, fc).setpoints.battery_self_consumption
+    ctl.set_windows([TrackingWindow(t0 + timedelta(hours=6), t0 + timedelta(hours=8), 2.0)])
+    plan = ctl.make_step(st, fc)
+    assert not plan.setpoints.battery_self_consumption
+    assert plan.setpoints.p_flex_target_kw is None  # the window has not started
+
+
+def test_rooms_are_planned_above_the_flex_comfort_margin_in_a_window(relaxed):
+    """In a window and its rebound horizon the MPC plans the rooms ``comfort_margin_k`` above
+    their band; the plan still reports (and the verification judges) the band itself."""
+    from prosumer_daemon.optimization.mpc import TrackingWindow
+
+    s = relaxed.site
+    t0 = datetime(2021, 11, 15, 12, 0, tzinfo=UTC)
+    fc = forecasts(t0, ci=np.full(96, 300.0), ghi=0.0)  # heating is dear: rooms sit at the band
+    st = state(s, t_room=21.0)
+    win = TrackingWindow(t0 + timedelta(hours=4), t0 + timedelta(hours=6), 6.0)
+    by_margin = {}
+    for m in (0.0, 0.5):
+        ctl = MpcController(replace(s, flex=replace(s.flex, comfort_margin_k=m)), mode="relaxed")
+        ctl.set_windows([win])
+        by_margin[m] = ctl.make_step(st, fc)
+    without, with_m = by_margin[0.0], by_margin[0.5]
+    starts = np.array(with_m.starts_utc)
+    inside = np.array([win.start_utc <= t < win.end_utc + timedelta(hours=3) for t in starts])
+    room = s.room_names[0]
+    lo = with_m.t_room_lo_c[room][1:]
+    np.testing.assert_allclose(lo, without.t_room_lo_c[room][1:])  # the band reported is the band
+    gap_without = (without.t_room_c[room][1:] - lo)[inside]
+    gap_with = (with_m.t_room_c[room][1:] - lo)[inside]
+    assert gap_without.min() < 0.1  # at the band without a margin (the test can fail)
+    assert gap_with.min() > 0.5 - 0.05
+    assert with_m.deficit_kh()[room] <= without.deficit_kh()[room] + 1e-6  # no cost vs the band
