@@ -96,6 +96,7 @@ self-consumption work mode, for the ``selfconsumption`` baseline) added if the e
         free = 1 + max(p.address + p.n_registers - 1 for p in inv_pts.values())
         inv_pts["battery_self_consumption"] = Point(type="BOOL", address=free, writable=True)
     if not site.flex.grid_target_mode:
-        for n in ("p_flex_target_kw", "flex_target_enable"):
+        for n in ("p_flex_target_kw", "flex_target_enable", "p_import_cap_kw",
+                  "p_export_cap_kw", "grid_limit_enable"):
             inv_pts.pop(n, None)
     return plc, inverter_example.model_copy(update={"points": inv_pts})

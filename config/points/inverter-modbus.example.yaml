@@ -79,7 +79,33 @@ points:
     type: BOOL
     writable: true
     description: true inside an accepted DSO window (the inverter then ignores p_bat_kw)
-  # --- measurements -------------------------------------------------------------------------
+  # --- the battery inverter's grid-limit mode (DSO limit windows; "peak shaving" / "grid
+  #     import limit" on hybrid inverters with a grid meter) ------------------------------
+  p_import_cap_kw:
+    address: 110
+    type: DINT
+    word_order: big
+    scale: 0.001               # W; the grid meter's import the inverter keeps at most
+    unit: kW
+    min: 0.0
+    max: 50.0
+    writable: true
+    description: grid import cap while grid_limit_enable (the point's maximum otherwise)
+  p_export_cap_kw:
+    address: 112
+    type: DINT
+    word_order: big
+    scale: 0.001
+    unit: kW
+    min: 0.0
+    max: 50.0
+    writable: true
+    description: grid export cap while grid_limit_enable
+  grid_limit_enable:
+    address: 114
+    type: BOOL
+    writable: true
+    description: true inside an accepted grid-limit window (p_bat_kw still followed below the cap)
   soc_bat_pct:
     address: 200
     type: REAL

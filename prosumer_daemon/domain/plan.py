@@ -50,6 +50,10 @@ class Setpoints:
     valid_until_utc: datetime
     p_flex_target_kw: float | None = None  # inside a DSO window: the aggregate to hold locally
     battery_self_consumption: bool = False  # the inverter runs its own self-consumption mode
+    # inside an accepted grid-limit window: the metered grid import / export the battery
+    # inverter keeps at most (its grid-limit mode; None: no cap)
+    p_import_cap_kw: float | None = None
+    p_export_cap_kw: float | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)

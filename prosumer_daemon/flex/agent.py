@@ -74,7 +74,7 @@ class FlexAgent:
 
     def windows(self) -> list[TrackingWindow]:
         """The accepted windows in force, as the MPC tracks them."""
-        return [TrackingWindow(s, e, p, rid) for s, e, p, rid in self.service.windows()]
+        return [TrackingWindow(s, e, p, rid, kind) for s, e, p, rid, kind in self.service.windows()]
 
     def sync_windows(self) -> None:
         self.mpc.set_windows(self.windows())
@@ -96,14 +96,18 @@ class FlexAgent:
         self.envelope_s.append(time.perf_counter() - t)
         return env
 
-    def verification(self, start: datetime, end: datetime, p: float, tol: float
-                     ) -> tuple[str | None, Plan | None]:
+    def verification(self, start: datetime, end: datetime, p: float, tol: float,
+                     kind: str = "POWER") -> tuple[str | None, Plan | None]:
         """The verification solve and its comfort check: (problem or None, plan)."""
         try:
-            plan = self.mpc.verify(self._state, self._fc, TrackingWindow(start, end, p), tol,
+            plan = self.mpc.verify(self._state, self._fc,
+                                   TrackingWindow(start, end, p, kind=kind), tol,
                                    accepted=self.windows())
         except SolveError as err:
-            return f"the building cannot hold {p:g} kW ± {tol:g} kW: {err}", None
+            what = (f"hold {p:g} kW ± {tol:g} kW" if kind == "POWER" else
+                    f"keep the grid {'import' if kind == 'IMPORT_LIMIT' else 'export'} at most "
+                    f"{p:g} kW")
+            return f"the building cannot {what}: {err}", None
         with_req, without = plan.deficit_kh(), self._plan.deficit_kh()
         for name, kh in with_req.items():
             extra = kh - without[name]
@@ -119,10 +123,11 @@ class FlexAgent:
         problem, _ = self.verification(start, end, p, HARD_TOL_KW)
         return problem is None
 
-    def _verify(self, start: datetime, end: datetime, p: float, tol: float) -> str | None:
+    def _verify(self, start: datetime, end: datetime, p: float, tol: float,
+                kind: str = "POWER") -> str | None:
         """The FlexService's verification hook (module doc)."""
         problem, plan = self.verification(start, end, p,
-                                          tol * self.site.flex.plan_tolerance_share)
+                                          tol * self.site.flex.plan_tolerance_share, kind)
         if problem is None:
             self._plan = self.verified_plan = plan
             self.accepted_at.append(time.perf_counter())

@@ -42,6 +42,13 @@ class Envelope:
     lower_kwh: np.ndarray
     committed_cum_kwh: np.ndarray
     ci_g_per_kwh: np.ndarray | None = None  # the planned carbon intensity per quarter hour
+    p_fix_kw: np.ndarray | None = None  # the forecast uncontrolled load per quarter hour
+
+    def committed_grid_kw(self, i: int, j: int) -> np.ndarray:
+        """The plan's grid power (import > 0) over quarter hours [i, j): the committed flexible
+        power plus the forecast uncontrolled load (what a grid limit is measured against)."""
+        fix = 0.0 if self.p_fix_kw is None else self.p_fix_kw[i:j]
+        return self.committed_kw[i:j] + fix
 
     @property
     def id(self) -> uuid.UUID:
@@ -127,9 +134,10 @@ def build_envelope(site: SiteParams, site_id: str, plan: Plan, bounds: SolvedBou
         accepted_requests=list(accepted),
     )
     ci = _quarter_hours(np.asarray(fc.ci_g_per_kwh, float), fc.dt_base_min, n)
+    fix = _quarter_hours(np.asarray(fc.p_fix_kw, float), fc.dt_base_min, n)
     return Envelope(message=msg, bands=bands, t0_utc=t0, committed_kw=baseline, p_min_kw=p_min,
                     p_max_kw=p_max, upper_kwh=upper, lower_kwh=lower, committed_cum_kwh=base_cum,
-                    ci_g_per_kwh=ci)
+                    ci_g_per_kwh=ci, p_fix_kw=fix)
 
 
 def _quarter_hours(values: np.ndarray, dt_base_min: int, n: int) -> np.ndarray:

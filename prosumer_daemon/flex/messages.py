@@ -384,7 +384,9 @@ def _expect_len(value: list, n: int | None, what: str, name: str = "") -> None:
 
 
 class FlexRequest(_Message):
-    """The DSO asks for the constant absolute aggregate power ``power_kw`` over a window."""
+    """The DSO asks for the constant absolute aggregate power ``power_kw`` over a window
+    (``kind`` POWER), or caps the grid connection's import or export at ``power_kw`` over it
+    (``IMPORT_LIMIT`` / ``EXPORT_LIMIT``: a limit, not a target; OpenADR 3's capacity limits)."""
 
     type: Literal["FlexRequest"] = "FlexRequest"
     request_id: UUID = Field(description="idempotency key chosen by the DSO")
@@ -392,10 +394,21 @@ class FlexRequest(_Message):
     envelope_id: UUID | None = Field(default=None, description="the envelope the DSO relied on")
     window_start: UtcDatetime
     window_end: UtcDatetime
-    power_kw: float = Field(description="absolute aggregate power of all assets except "
-                                        "uncontrolled loads; consumption positive")
+    kind: Literal["POWER", "IMPORT_LIMIT", "EXPORT_LIMIT"] = Field(
+        default="POWER", description="POWER: hold power_kw; IMPORT_LIMIT / EXPORT_LIMIT: keep "
+                                     "the grid import / export at most power_kw")
+    power_kw: float = Field(description="POWER: absolute aggregate power of all assets except "
+                                        "uncontrolled loads, consumption positive; a limit: "
+                                        "the grid import or export cap, ≥ 0")
     tolerance_kw: float | None = Field(default=None, ge=0,
                                        description="per-interval tracking tolerance")
+
+    @model_validator(mode="after")
+    def _limit_not_negative(self) -> FlexRequest:
+        if self.kind != "POWER" and self.power_kw < 0:
+            raise ValueError(f"power_kw = {self.power_kw} is negative; an {self.kind} is a cap "
+                             "on the grid power, ≥ 0")
+        return self
 
     @field_validator("window_end")
     @classmethod

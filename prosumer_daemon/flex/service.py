@@ -59,9 +59,9 @@ ACTIVE = (S.SCHEDULED, S.STARTED)  # a commitment still to be delivered
 SETTLED = (S.SUCCEEDED, S.PARTIALLY_SUCCEEDED, S.ABORTED)  # ended by its delivery
 FINISHED = (*SETTLED, S.REVOKED)
 
-# verify(window_start, window_end, power_kw, tolerance_kw) -> None if the building can hold it,
-# else a human reason (LOCAL_CONSTRAINT)
-Verifier = Callable[[datetime, datetime, float, float], str | None]
+# verify(window_start, window_end, power_kw, tolerance_kw, kind) -> None if the building can
+# hold it, else a human reason (LOCAL_CONSTRAINT); kind: FlexRequest.kind
+Verifier = Callable[[datetime, datetime, float, float, str], str | None]
 
 
 @dataclass
@@ -213,14 +213,15 @@ class FlexService:
                                f"window starts {req.window_start.isoformat()}; the earliest is "
                                f"{(now + lead).isoformat()}", env)
         p, n_steps = req.power_kw, j - i
-        lo, hi = env.p_min_kw[i:j], env.p_max_kw[i:j]
-        if np.any(p < lo - TOL_KW) or np.any(p > hi + TOL_KW):
+        limit = req.kind != "POWER"  # a grid cap: the envelope (a power target's) does not
+        lo, hi = env.p_min_kw[i:j], env.p_max_kw[i:j]  # apply; the verification solve decides
+        if not limit and (np.any(p < lo - TOL_KW) or np.any(p > hi + TOL_KW)):
             return self._reply(req, now, "REJECTED", "POWER_LIMIT",
                                f"{p:g} kW is outside the power limits "
                                f"[{lo.max():.2f}, {hi.min():.2f}] kW over the window", env,
                                self._feasible(env, i, n_steps, p))
         f = duration_steps(env.bands, i, p, tol_kw=TOL_KW)
-        if n_steps > f:
+        if not limit and n_steps > f:
             return self._reply(req, now, "REJECTED", "OUTSIDE_ENVELOPE",
                                f"{p:g} kW can be held {f * 0.25:g} h from "
                                f"{req.window_start.isoformat()}; {n_steps * 0.25:g} h asked", env,
@@ -233,18 +234,22 @@ class FlexService:
                                    f"{c.end.isoformat()})", env)
         tol = req.tolerance_kw if req.tolerance_kw is not None else self.flex.tolerance_kw
         if self.verify is not None:
-            problem = self.verify(req.window_start, req.window_end, p, tol)
+            problem = self.verify(req.window_start, req.window_end, p, tol, req.kind)
             if problem:
                 return self._reply(req, now, "REJECTED", "LOCAL_CONSTRAINT", problem, env,
-                                   self._feasible(env, i, n_steps, p))
+                                   None if limit else self._feasible(env, i, n_steps, p))
         rebound = int(round(self.flex.rebound_horizon_h * 4))
         k_end = min(j + rebound, env.n)
-        committed = env.committed_kw[i:k_end]
+        # a limit is measured on the grid power, a target on the flexible sum
+        committed = env.committed_grid_kw(i, k_end) if limit else env.committed_kw[i:k_end]
         ci = None if env.ci_g_per_kwh is None else env.ci_g_per_kwh[i:k_end].copy()
         self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id,
                                                       ci_g_per_kwh=ci)
-        resp = self._reply(req, now, "ACCEPTED", None,
-                           f"accepted: hold {p:g} kW ± {tol:g} kW", env, committed=committed)
+        what = (f"hold {p:g} kW ± {tol:g} kW" if not limit else
+                f"keep the grid {'import' if req.kind == 'IMPORT_LIMIT' else 'export'} at most "
+                f"{p:g} kW (+ {tol:g} kW tolerance)")
+        resp = self._reply(req, now, "ACCEPTED", None, f"accepted: {what}", env,
+                           committed=committed)
         self._status(self.commitments[req.request_id], now, S.SCHEDULED)
         return resp
 
@@ -289,9 +294,9 @@ class FlexService:
         self.outbox.append(st)
         return st
 
-    def windows(self) -> list[tuple[datetime, datetime, float, str]]:
-        """The windows the MPC must track: (start, end, power, request id)."""
-        return [(c.start, c.end, c.request.power_kw, str(c.key))
+    def windows(self) -> list[tuple[datetime, datetime, float, str, str]]:
+        """The windows the MPC must track: (start, end, power or cap, request id, kind)."""
+        return [(c.start, c.end, c.request.power_kw, str(c.key), c.request.kind)
                 for c in self.commitments.values() if c.state in ACTIVE]
 
     def abort(self, now: datetime, reason: str) -> None:
@@ -300,12 +305,16 @@ class FlexService:
             if c.state == S.STARTED:
                 self._status(c, now, S.ABORTED, reason)
 
-    def record(self, start: datetime, p_flex_kw: float, now: datetime) -> None:
-        """The measured aggregate power of the quarter hour starting at ``start``."""
+    def record(self, start: datetime, p_flex_kw: float, now: datetime,
+               p_grid_kw: float | None = None) -> None:
+        """The measured aggregate power (and grid power, import > 0: what a limit request is
+        measured on) of the quarter hour starting at ``start``."""
         for c in self.commitments.values():
             rebound_end = c.end + timedelta(hours=self.flex.rebound_horizon_h)
             if c.start <= start < rebound_end and c.state != S.REVOKED:
-                c.measured[start] = float(p_flex_kw)
+                v = p_flex_kw if c.request.kind == "POWER" else p_grid_kw
+                if v is not None:
+                    c.measured[start] = float(v)
         self.tick(now)
 
     def tick(self, now: datetime) -> None:
@@ -313,7 +322,7 @@ class FlexService:
             if c.state == S.SCHEDULED and now >= c.start:
                 self._status(c, now, S.STARTED)
             if c.state == S.STARTED and now >= c.end:
-                inside = [abs(v - c.request.power_kw) <= c.tolerance_kw + TOL_KW
+                inside = [_deficiency_kw(c.request, v, c.tolerance_kw) <= TOL_KW
                           for t, v in c.measured.items() if c.start <= t < c.end]
                 state = (S.SUCCEEDED if inside and all(inside) else
                          S.PARTIALLY_SUCCEEDED if any(inside) else S.ABORTED)
@@ -340,7 +349,7 @@ class FlexService:
         self.energy_margin_rel = min(MARGIN_MAX, max(self.flex.energy_margin_rel, learned))
 
     def delivery_report(self, c: Commitment, now: datetime) -> FlexDeliveryReport:
-        p, tol = c.request.power_kw, c.tolerance_kw
+        tol = c.tolerance_kw
         n_win = int(round((c.end - c.start) / QUARTER_HOUR))
         intervals, rebound = [], []
         for k, base in enumerate(c.committed_kw):
@@ -349,9 +358,10 @@ class FlexService:
             quality = "DIRECT_READ" if meas is not None else "MISSING"
             m = float(meas) if meas is not None else float(base)
             if k < n_win:
-                intervals.append({"start": t, "baseline_kw": float(base), "requested_kw": p,
+                intervals.append({"start": t, "baseline_kw": float(base),
+                                  "requested_kw": _requested_kw(c.request, float(base)),
                                   "measured_kw": m, "delivered_kw": m - float(base),
-                                  "deficiency_kw": max(0.0, abs(p - m) - tol),
+                                  "deficiency_kw": _deficiency_kw(c.request, m, tol),
                                   "quality": quality})
             else:
                 rebound.append({"start": t, "baseline_kw": float(base), "requested_kw": float(base),
@@ -547,6 +557,26 @@ def _describe(err: ValidationError, limit: int = 5) -> str:
     if len(problems) > limit:
         lines.append(f"… and {len(problems) - limit} more")
     return "; ".join(lines)
+
+
+def _requested_kw(req: FlexRequest, baseline_kw: float) -> float:
+    """What the request asks of one interval: the target, or for a grid cap the committed grid
+    power brought within the cap (the baseline where it already is)."""
+    if req.kind == "IMPORT_LIMIT":
+        return min(baseline_kw, req.power_kw)
+    if req.kind == "EXPORT_LIMIT":
+        return max(baseline_kw, -req.power_kw)
+    return req.power_kw
+
+
+def _deficiency_kw(req: FlexRequest, measured_kw: float, tol_kw: float) -> float:
+    """How far one interval's measured power (flexible sum, or grid power for a cap) is beyond
+    the tolerance: |P − target| − tol, or the import / export above cap + tol; ≥ 0."""
+    if req.kind == "IMPORT_LIMIT":
+        return max(0.0, measured_kw - req.power_kw - tol_kw)
+    if req.kind == "EXPORT_LIMIT":
+        return max(0.0, -measured_kw - req.power_kw - tol_kw)
+    return max(0.0, abs(req.power_kw - measured_kw) - tol_kw)
 
 
 def _emission_delta_kg(rows: list[dict], ci: np.ndarray | None) -> float | None:

@@ -60,12 +60,14 @@ def grid_for(site: SiteParams) -> TimeGrid:
 @dataclass(frozen=True)
 class TrackingWindow:
     """An accepted DSO request as the MPC sees it: hold the aggregate power of all assets except
-    uncontrolled loads at ``power_kw`` from ``start_utc`` to ``end_utc``."""
+    uncontrolled loads at ``power_kw`` from ``start_utc`` to ``end_utc`` (``kind`` POWER), or
+    keep the grid import / export at most ``power_kw`` (IMPORT_LIMIT / EXPORT_LIMIT)."""
 
     start_utc: datetime
     end_utc: datetime
     power_kw: float
     request_id: str = ""
+    kind: str = "POWER"  # or IMPORT_LIMIT / EXPORT_LIMIT: ``power_kw`` caps the grid import/export
 
 
 def refine_grid(grid: TimeGrid, t0_utc: datetime, windows) -> TimeGrid:
@@ -85,17 +87,36 @@ def refine_grid(grid: TimeGrid, t0_utc: datetime, windows) -> TimeGrid:
     return TimeGrid(tuple(b[i + 1] - b[i] for i in range(len(b) - 1)), base_min=base)
 
 
-def tracking_steps(grid: TimeGrid, t0_utc: datetime, windows) -> tuple[tuple[int, ...],
-                                                                        np.ndarray]:
-    """Grid steps inside a window and the requested power on each."""
+def tracking_steps(grid: TimeGrid, t0_utc: datetime, windows, kind: str = "POWER"
+                   ) -> tuple[tuple[int, ...], np.ndarray]:
+    """Grid steps inside a window of ``kind`` and the requested power (or cap) on each."""
     steps, power = [], []
     for k, start in enumerate(grid.starts(t0_utc)):
         for w in windows:
-            if w.start_utc <= start < w.end_utc:
+            if w.kind == kind and w.start_utc <= start < w.end_utc:
                 steps.append(k)
                 power.append(w.power_kw)
                 break
     return tuple(steps), np.array(power, dtype=float)
+
+
+def window_structure(grid: TimeGrid, t0_utc: datetime, windows, hard_tol_kw: float | None
+                     ) -> tuple[TrackingSpec | None, dict[str, np.ndarray]]:
+    """The tracking structure of ``windows`` on ``grid`` and its Parameter values by name
+    (``p_track``, ``p_import_cap``, ``p_export_cap``); (None, {}) when no window step is in."""
+    steps, power = tracking_steps(grid, t0_utc, windows)
+    imp, imp_cap = tracking_steps(grid, t0_utc, windows, "IMPORT_LIMIT")
+    exp, exp_cap = tracking_steps(grid, t0_utc, windows, "EXPORT_LIMIT")
+    spec = TrackingSpec(steps, hard_tol_kw, imp, exp)
+    if not spec.any:
+        return None, {}
+    values = {"p_track": power, "p_import_cap": imp_cap, "p_export_cap": exp_cap}
+    return spec, {k: v for k, v in values.items() if len(v)}
+
+
+def _set_window_values(ocp: OcpProblem, values: dict[str, np.ndarray]) -> None:
+    for name, v in values.items():
+        getattr(ocp, name).value = v
 
 
 def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
@@ -246,6 +267,13 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     tr = ocp.tracking
     if tr is not None and tr.steps and tr.steps[0] == 0 and ocp.p_track is not None:
         target = float(ocp.p_track.value[0])
+    # inside a limit window the inverter's grid-limit mode keeps the metered import (export)
+    # at the cap whatever the quarter hour brings (with the site's grid-target helper only)
+    caps = {}
+    for kind, steps in (("import", tr.import_steps if tr else ()),
+                        ("export", tr.export_steps if tr else ())):
+        if site.flex.grid_target_mode and steps and steps[0] == 0:
+            caps[kind] = float(getattr(ocp, f"p_{kind}_cap").value[0])
     p_bat0 = float(p_bat_ch[0] + p_bat_ds[0])
     # a step the plan balances with the battery (neither import nor export, the battery
     # working) is handed to the inverter's own self-consumption mode: it follows the meter within
@@ -254,7 +282,7 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
     # meter to zero, e.g. fill the battery the plan meant to keep for later.
     # Not while a DSO window is in the horizon: the mode would spend (or fill) the battery the
     # verified plan keeps for the window.
-    self_consume = (site.battery.self_consumption_mode and (tr is None or not tr.steps)
+    self_consume = (site.battery.self_consumption_mode and tr is None
                     and float(_val(ocp.p_gtb)[0]) <= BALANCED_IMPORT_KW
                     and float(_val(ocp.p_btg)[0]) >= -BALANCED_IMPORT_KW
                     and abs(p_bat0) > BALANCED_IMPORT_KW)
@@ -270,6 +298,8 @@ def extract_plan(ocp: OcpProblem, x: OcpInputs, report: SolveReport, controller:
         valid_until_utc=x.t0_utc + dt0 + LEASE_GRACE,
         p_flex_target_kw=target,
         battery_self_consumption=self_consume,
+        p_import_cap_kw=caps.get("import"),
+        p_export_cap_kw=caps.get("export"),
     )
     return Plan(
         controller=controller, t0_utc=x.t0_utc, starts_utc=starts, dt_h=grid.dt_h,
@@ -332,45 +362,46 @@ class MpcController:
         """The accepted DSO windows to track from the next step on (empty: none)."""
         self.windows = tuple(windows)
 
-    def _structure_for(self, t0: datetime, hard: bool = True) -> np.ndarray | None:
+    def _structure_for(self, t0: datetime, hard: bool = True) -> dict[str, np.ndarray]:
         """Refine the grid and the tracking steps for the windows in the horizon; rebuild the
-        problem only when that structure changed. Returns the requested power per window step.
-        ``hard``: the accepted windows are held within the site's tolerance as a constraint
-        (as they were verified), not only by the tracking penalty."""
+        problem only when that structure changed. Returns the window Parameters' values
+        (requested power, grid caps). ``hard``: the accepted windows are held within the
+        site's tolerance (the caps kept) as a constraint, as they were verified, not only by
+        the tracking penalty."""
         end = t0 + timedelta(hours=self.base_grid.horizon_h)
         active = [w for w in self.windows if w.end_utc > t0 and w.start_utc < end]
+        spec, values = None, {}
         if not active:
-            grid, spec, power = self.base_grid, None, None
+            grid = self.base_grid
         else:
             grid = refine_grid(self.base_grid, t0, active)
-            steps, power = tracking_steps(grid, t0, active)
             f = self.site.flex
             tol = f.tolerance_kw * f.plan_tolerance_share if hard else None
-            spec = TrackingSpec(steps, tol) if steps else None
+            spec, values = window_structure(grid, t0, active, tol)
         if grid != self.grid or spec != self._tracking:
             self.grid, self._tracking, self._ocp = grid, spec, None
-        return power if spec is not None else None
+        return values
 
     def make_step(self, state: PlantState, forecasts: Forecasts) -> Plan:
         """One MPC step. Inside accepted DSO windows the commitment is held hard within the
         tolerance while the building can; when it cannot (the plant left the verified path),
         the step is solved again with the tracking penalty alone, so it still plans."""
-        power = self._structure_for(forecasts.t0_utc)
+        values = self._structure_for(forecasts.t0_utc)
         try:
-            return self._solve_step(state, forecasts, power)
+            return self._solve_step(state, forecasts, values)
         except SolverFailed:
             if self._tracking is None or self._tracking.hard_tol_kw is None:
                 raise
-        power = self._structure_for(forecasts.t0_utc, hard=False)
-        return self._solve_step(state, forecasts, power)
+        values = self._structure_for(forecasts.t0_utc, hard=False)
+        return self._solve_step(state, forecasts, values)
 
-    def _solve_step(self, state: PlantState, forecasts: Forecasts, power) -> Plan:
+    def _solve_step(self, state: PlantState, forecasts: Forecasts, values) -> Plan:
         x = prepare_inputs(self.site, self.grid, state, forecasts)
         self.last_inputs = x
         ocp = self.ocp
         xs = x
-        if ocp.p_track is not None:
-            ocp.p_track.value = power
+        if ocp.tracking is not None:
+            _set_window_values(ocp, values)
             xs = with_flex_margin(self.site, self.grid, x, self.windows)
         report, _ = solve(ocp, xs, warm_start=self.warm_start)
         return extract_plan(ocp, xs, report, self.name, bands=x)
@@ -378,18 +409,19 @@ class MpcController:
     def verify(self, state: PlantState, forecasts: Forecasts, window: TrackingWindow,
                tolerance_kw: float, accepted=None) -> Plan:
         """Solve once with ``window`` and the ``accepted`` ones (default: the windows set) as a
-        hard constraint |P − P_req| ≤ tolerance: the re-verification of a request (DESIGN §5).
+        hard constraint |P − P_req| ≤ tolerance (a limit window's cap kept hard): the
+        re-verification of a request (DESIGN §5).
         Raises SolveError if the building cannot hold them all; the caller judges the plan's
         comfort."""
         t0 = forecasts.t0_utc
         windows = [*(self.windows if accepted is None else accepted), window]
         grid = refine_grid(self.base_grid, t0, windows)
-        steps, power = tracking_steps(grid, t0, windows)
-        if not steps:
+        spec, values = window_structure(grid, t0, windows, tolerance_kw)
+        if spec is None:
             raise ValueError("the window does not overlap the horizon")
-        ocp = OcpProblem(self.site, grid, self.mode, TrackingSpec(steps, tolerance_kw))
+        ocp = OcpProblem(self.site, grid, self.mode, spec)
         x = prepare_inputs(self.site, grid, state, forecasts)
         xs = with_flex_margin(self.site, grid, x, windows)
-        ocp.p_track.value = power
+        _set_window_values(ocp, values)
         report, _ = solve(ocp, xs, warm_start=False)
         return extract_plan(ocp, xs, report, self.name, bands=x)

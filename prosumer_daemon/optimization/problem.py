@@ -45,6 +45,9 @@ from prosumer_daemon.optimization.penalties import SlackPenalty
 
 #: an unserved % of trip energy costs this many times a missed % of departure SOC
 UNSERVED_WEIGHT = 10.0
+#: a kWh above an accepted grid cap (when it cannot be held hard) costs ≈ 10 kg: the Huber
+#: penalty's slope beyond 0.1 kW is 2·0.1·LIMIT_WEIGHT g/kWh, more than any comfort slack
+LIMIT_WEIGHT = 5.0e4
 
 
 def binary_count(setting: int | None, n: int) -> int:
@@ -229,12 +232,25 @@ def stored_kwh(site: SiteParams, soc_bat_pct, soc_ev_pct, t_dhw_c):
 class TrackingSpec:
     """Steps of the grid inside accepted DSO windows (structural: a change rebuilds).
 
-    ``steps``: grid step indices inside a window; ``hard_tol_kw``: if set, the deviation is also
-    bounded hard by it (used to re-verify a request before accepting it).
+    ``steps``: grid step indices inside a power-target window; ``hard_tol_kw``: if set, the
+    deviation is also bounded hard by it (used to re-verify a request before accepting it), and
+    the grid caps below are hard too; ``import_steps`` / ``export_steps``: steps inside an
+    import / export limit window, where the grid import / export stays at most the window's cap
+    (hard with ``hard_tol_kw``, else above the cap is penalised heavily).
     """
 
     steps: tuple[int, ...]
     hard_tol_kw: float | None = None
+    import_steps: tuple[int, ...] = ()
+    export_steps: tuple[int, ...] = ()
+
+    @property
+    def any(self) -> bool:
+        return bool(self.steps or self.import_steps or self.export_steps)
+
+    @property
+    def all_steps(self) -> np.ndarray:
+        return np.array(sorted({*self.steps, *self.import_steps, *self.export_steps}), dtype=int)
 
 
 class OcpProblem:
@@ -298,7 +314,27 @@ class OcpProblem:
             cons.append(dev == penalties["track_pos"].slack - penalties["track_neg"].slack)
             if tracking.hard_tol_kw is not None:
                 cons += [dev <= tracking.hard_tol_kw, dev >= -tracking.hard_tol_kw]
-                cons += self.bat.reserve(site, idx, with_taper=True)
+        self.p_import_cap = self.p_export_cap = None
+        if tracking is not None:
+            hard = tracking.hard_tol_kw is not None
+            for kind, steps in (("import", tracking.import_steps),
+                                ("export", tracking.export_steps)):
+                if not steps:
+                    continue
+                idx = np.array(steps, dtype=int)
+                cap = cp.Parameter(len(idx), name=f"p_{kind}_cap", nonneg=True)
+                setattr(self, f"p_{kind}_cap", cap)
+                flow = self.p_gtb[idx] if kind == "import" else -self.p_btg[idx]
+                if hard:
+                    cons.append(flow <= cap)
+                else:
+                    over = SlackPenalty(f"{kind}_cap_over", (len(idx),),
+                                        LIMIT_WEIGHT * grid.dt_h[idx], "huber", 0.1,
+                                        site.solver.soc_slack_segments, pwl)
+                    penalties[over.name] = over
+                    cons.append(flow <= cap + over.slack)
+            if hard and tracking.any:
+                cons += self.bat.reserve(site, tracking.all_steps, with_taper=True)
         if reserve_all:
             cons += self.bat.reserve(site, np.arange(n), with_taper=False)
         self.terminal_g_per_kwh = cp.Parameter(name="terminal_g_per_kwh", nonneg=True)

@@ -95,8 +95,9 @@ class FlexStage:
         grid = self.historian.history("p_grid_kw", start, t0_utc)
         fix = self.historian.history("p_fix_kw", start, t0_utc)
         if grid and fix:
-            p_flex = (sum(v for _, v in grid) / len(grid)) - (sum(v for _, v in fix) / len(fix))
-            svc.record(start, p_flex, t0_utc)
+            p_grid = sum(v for _, v in grid) / len(grid)
+            p_flex = p_grid - (sum(v for _, v in fix) / len(fix))
+            svc.record(start, p_flex, t0_utc, p_grid_kw=p_grid)
         else:  # no meter reading: the interval is settled as MISSING
             svc.tick(t0_utc)
 

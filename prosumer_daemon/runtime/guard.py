@@ -17,7 +17,10 @@ Points (units in the names; signs of ``Setpoints``: battery/EV charge > 0): ``ph
 +1 per cycle, wraps) and ``valid_until_epoch_s`` (the lease, UTC seconds since 1970, int).
 With limits for ``p_flex_target_kw`` (an inverter with a grid-target mode), inside an accepted
 DSO window it carries the aggregate to hold and ``flex_target_enable`` is true; outside, 0 and
-false; ``battery_self_consumption`` (when a device has it) carries the setpoints' flag. A
+false; likewise with limits for ``p_import_cap_kw`` (an inverter with a grid-limit mode),
+inside an accepted limit window ``p_import_cap_kw`` / ``p_export_cap_kw`` carry the caps (the
+point's maximum where none) and ``grid_limit_enable`` is true;
+``battery_self_consumption`` (when a device has it) carries the setpoints' flag. A
 numeric point needs limits; one without gets its safe default and a report, except
 ``p_pv_limit_kw``, which is left out when it has no limits (a site without an inverter limit
 point; a curtailment request is then reported as ignored). A room with limits
@@ -150,6 +153,17 @@ class Guard:
             values["flex_target_enable"] = target is not None
             values["p_flex_target_kw"] = 0.0 if target is None else min(max(float(target), lo),
                                                                          hi)
+        if "p_import_cap_kw" in self.limits:  # the inverter's grid-limit mode (limit windows)
+            caps = {"p_import_cap_kw": setpoints.p_import_cap_kw,
+                    "p_export_cap_kw": setpoints.p_export_cap_kw}
+            for point, cap in caps.items():
+                if cap is not None and not math.isfinite(cap):
+                    notes.append(f"{point}: refused non-finite {cap!r} -> no cap")
+                    caps[point] = None
+            values["grid_limit_enable"] = any(v is not None for v in caps.values())
+            for point, cap in caps.items():  # no cap: the point's maximum
+                lo, hi = self.limits[point]
+                values[point] = hi if cap is None else min(max(float(cap), lo), hi)
         if "battery_self_consumption" in self.switches:
             values["battery_self_consumption"] = bool(setpoints.battery_self_consumption)
         hb = prev.get("heartbeat")
@@ -219,6 +233,8 @@ def guard_for(site: SiteParams, point_maps) -> Guard:
         limits["p_flex_target_kw"] = (
             -(b.p_ds_max_kw + ev.p_ds_max_kw + (pv_max or 0.0)),
             site.space_heating.p_max_kw + site.dhw.p_max_kw + b.p_ch_max_kw + ev.p_ch_max_kw)
+    if any("p_import_cap_kw" in pm.points for pm in point_maps):  # grid-limit mode
+        limits["p_import_cap_kw"] = limits["p_export_cap_kw"] = (0.0, site.grid.big_m_kw)
     for pm in point_maps:
         for name, p in pm.points.items():
             if name in limits:

@@ -73,18 +73,24 @@ def command_from_values(values: Mapping[str, float | bool | int], rooms: Iterabl
                         p_pv_max_kw: float | None = None) -> TwinCommand:
     """Point values (of every device) → the TwinCommand the plant executes; a PV limit at the
     inverter's maximum means "no limit"; ``p_flex_target_kw`` counts only with
-    ``flex_target_enable``."""
+    ``flex_target_enable``, the grid caps only with ``grid_limit_enable`` (a cap at its
+    point's maximum is no cap)."""
     pv = values.get("p_pv_limit_kw")
     if pv is not None and p_pv_max_kw is not None and float(pv) >= p_pv_max_kw - 1e-6:
         pv = None
     target = values.get("p_flex_target_kw") if values.get("flex_target_enable") else None
+    caps = values.get("grid_limit_enable")
+    imp = values.get("p_import_cap_kw") if caps else None
+    exp = values.get("p_export_cap_kw") if caps else None
     return TwinCommand(
         phi_sh_kw={r: float(values.get(f"phi_sh_{r}_kw", 0.0)) for r in rooms},
         dhw_on=bool(values.get("dhw_on", False)), p_bat_kw=float(values.get("p_bat_kw", 0.0)),
         p_ev_kw=float(values.get("p_ev_kw", 0.0)),
         p_pv_limit_kw=None if pv is None else float(pv),
         p_flex_target_kw=None if target is None else float(target),
-        battery_self_consumption=bool(values.get("battery_self_consumption", False)))
+        battery_self_consumption=bool(values.get("battery_self_consumption", False)),
+        p_import_cap_kw=None if imp is None else float(imp),
+        p_export_cap_kw=None if exp is None else float(exp))
 
 
 @dataclass

@@ -248,7 +248,7 @@ def test_a_failure_inside_the_building_rejects_that_message_only(env, monkeypatc
     first, second = uuid.uuid4(), uuid.uuid4()
     calls = []
 
-    def verify(start, end, p, tol):
+    def verify(start, end, p, tol, kind):
         calls.append(p)
         if len(calls) == 1:
             raise RuntimeError("solver exploded")

@@ -98,7 +98,7 @@ def test_overlap_with_an_accepted_request(svc):
 
 
 def test_reverification_can_refuse(svc):
-    svc.verify = lambda s, e, p, tol: "room 273 would fall 1.2 K below its band"
+    svc.verify = lambda s, e, p, tol, kind: "room 273 would fall 1.2 K below its band"
     r = svc.handle(req(), T0)
     assert code(r) == "LOCAL_CONSTRAINT" and "273" in r.reason
     assert svc.windows() == []
@@ -200,3 +200,49 @@ def test_a_shortfall_raises_the_energy_margin_and_a_clean_delivery_keeps_the_pri
     clean.learn_margin(rep.model_copy(update={"summary": rep.summary.model_copy(
         update={"deficiency_kwh": 0.0})}))
     assert clean.energy_margin_rel == prior
+
+
+def test_an_import_limit_is_verified_and_settled_on_the_grid_power():
+    """A cap is not a power target: the envelope's power limits do not apply (20 kW is beyond
+    them), the verification is asked with the kind, the commitment's baseline is the plan's grid
+    power (flexible 1 kW + the forecast load) and the delivery is measured on the grid power."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    svc = make_service()
+    env = make_envelope(p_max=10.0)
+    svc.publish(replace(env, p_fix_kw=np.full(env.n, 0.5)))
+    asked = []
+    svc.verify = lambda s, e, p, tol, kind: asked.append((p, kind)) or None
+    rid = uuid.uuid4()
+    r = svc.handle(req(start_h=1.0, hours=1.0, rid=rid, power=20.0, kind="IMPORT_LIMIT",
+                       tolerance_kw=0.3), T0)
+    assert r.result == "ACCEPTED" and "import at most 20 kW" in r.reason
+    assert asked == [(20.0, "IMPORT_LIMIT")]
+    assert r.committed_baseline_kw[0] == pytest.approx(1.5)
+    assert svc.windows()[0][4] == "IMPORT_LIMIT"
+    svc.drain()
+    # a cap of 1.2 kW: measured grid import 1.0, 1.4, 1.6 (over cap + tol), 0.2 kW; the flexible
+    # sum passed along is far off any target and must not count
+    cap_id = uuid.uuid4()
+    svc.handle(req(start_h=3.0, hours=1.0, rid=cap_id, power=1.2, kind="IMPORT_LIMIT",
+                   tolerance_kw=0.3), T0)
+    start = T0 + timedelta(hours=3)
+    for k, g in enumerate([1.0, 1.4, 1.6, 0.2]):
+        t = start + k * timedelta(minutes=15)
+        svc.record(t, -7.0, t + timedelta(minutes=15), p_grid_kw=g)
+    states = [m.status.value for m in svc.drain() if m.type == "FlexActivationStatus"
+              and m.request_id == cap_id]
+    assert states == ["SCHEDULED", "STARTED", "PARTIALLY_SUCCEEDED"]
+    svc.tick(start + timedelta(hours=1 + 1.0))
+    (rep,) = [m for m in svc.drain() if m.type == "FlexDeliveryReport"
+              and m.request_id == cap_id]
+    assert [round(x.deficiency_kw, 6) for x in rep.intervals] == [0.0, 0.0, 0.1, 0.0]
+    assert [x.measured_kw for x in rep.intervals] == [1.0, 1.4, 1.6, 0.2]
+    assert [x.requested_kw for x in rep.intervals] == [1.2] * 4  # the 1.5 kW baseline, capped
+
+
+def test_a_negative_cap_is_malformed(svc):
+    r = svc.handle(req(power=-1.0, kind="EXPORT_LIMIT"), T0)
+    assert r.result == "REJECTED" and code(r) == "MALFORMED" and "cap" in r.reason

@@ -165,6 +165,22 @@ def test_grid_target_mode_points_carry_the_window_target():
     assert "p_flex_target_kw" not in guard().apply(sp()).values  # an inverter without the mode
 
 
+def test_grid_limit_mode_points_carry_the_caps():
+    from dataclasses import replace
+
+    caps = {"p_import_cap_kw": (0.0, 25.0), "p_export_cap_kw": (0.0, 25.0)}
+    g = Guard({**LIMITS, **caps}, RATES, BANDS)
+    out = g.apply(sp()).values
+    assert out["grid_limit_enable"] is False and out["p_import_cap_kw"] == 25.0
+    inside = g.apply(replace(sp(), p_import_cap_kw=2.0)).values
+    assert inside["grid_limit_enable"] is True and inside["p_import_cap_kw"] == 2.0
+    assert inside["p_export_cap_kw"] == 25.0  # no export cap: the point's maximum
+    bad = g.apply(replace(sp(), p_import_cap_kw=math.nan))
+    assert bad.values["grid_limit_enable"] is False and "non-finite" in bad.adjustments[0]
+    assert g.apply(replace(sp(), p_export_cap_kw=-3.0)).values["p_export_cap_kw"] == 0.0
+    assert "grid_limit_enable" not in guard().apply(sp()).values  # an inverter without it
+
+
 def test_the_self_consumption_switch_is_written_only_where_a_device_has_it():
     from dataclasses import replace
 

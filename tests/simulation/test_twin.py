@@ -701,3 +701,24 @@ def test_grid_target_loop_lags_load_changes(exact):
     a, b = ideal.step(cmd), slow.step(cmd)
     assert a.p_net_kw - a.p_fix_kw == pytest.approx(3.0, abs=1e-6)
     assert abs(b.p_net_kw - b.p_fix_kw - 3.0) > 0.01
+
+
+def test_grid_limit_mode_caps_the_metered_import_and_follows_the_setpoint_below_it(exact):
+    """The inverter's grid-limit mode: with heat pumps on and a battery setpoint of 0 the import
+    would pass the cap, so the battery discharges to hold it (a real meter and loop: close, not
+    exact); where the import stays under the cap it follows ``p_bat_kw``."""
+    cmd = TwinCommand(phi_sh_kw={"272": 2.0, "273": 2.0}, dhw_on=True, p_bat_kw=0.0)
+    free = _grid_target_twin(exact).step(cmd)
+    assert free.p_gtb_kw > 2.0
+    capped = _grid_target_twin(exact).step(replace(cmd, p_import_cap_kw=1.0))
+    assert capped.p_bat_kw < -0.5
+    assert 1.0 - 0.1 < capped.p_gtb_kw < 1.0 + 0.1 and capped.p_gtb_kw != pytest.approx(1.0)
+    below = _grid_target_twin(exact).step(TwinCommand(p_bat_kw=0.5, p_import_cap_kw=5.0))
+    assert below.p_bat_kw == pytest.approx(0.5, abs=1e-6)
+    # an export cap: the battery charges what would go beyond it
+    noon = utc(2021, 11, 20, 11)
+    day = DigitalTwin(exact, noon, synthetic(noon, 1.0, ghi=250.0, p_fix_kw=0.2), seed=0,
+                      initial=replace(exact.initial, soc_bat_pct=30.0))
+    r = day.step(TwinCommand(p_bat_kw=0.0, p_export_cap_kw=0.5))
+    assert r.p_pv_kw < -1.5 and r.p_bat_kw > 0.5
+    assert -r.p_btg_kw < 0.5 + 0.1

@@ -24,7 +24,10 @@ class TwinCommand:
     PV equals the target as far as its limits allow, and ``p_bat_kw`` is ignored;
     ``battery_self_consumption``: the inverter's own self-consumption mode — every sub-step it
     reads the meter (everything else: loads, heat pumps, EV, PV) and charges from the PV surplus
-    or discharges to cover the net demand, never from the grid; ``p_bat_kw`` is ignored.
+    or discharges to cover the net demand, never from the grid; ``p_bat_kw`` is ignored;
+    ``p_import_cap_kw`` / ``p_export_cap_kw``: the inverter's grid-limit mode during a DSO limit
+    window — it follows ``p_bat_kw`` but discharges (charges) more where the metered grid import
+    (export) would exceed the cap, with the grid-target loop's meter and dynamics.
     """
 
     phi_sh_kw: Mapping[str, float] = field(default_factory=dict)
@@ -34,6 +37,8 @@ class TwinCommand:
     p_pv_limit_kw: float | None = None
     p_flex_target_kw: float | None = None
     battery_self_consumption: bool = False
+    p_import_cap_kw: float | None = None
+    p_export_cap_kw: float | None = None
 
 
 @dataclass(frozen=True)

@@ -383,6 +383,9 @@ class DigitalTwin:
                     cmd.p_flex_target_kw, p_sh + p_dhw + p_ev + p_pv, k), dt_h)
             elif cmd.battery_self_consumption:  # on the metered rest, never from the grid
                 p_bat = self._bat.advance(-(p_sh + p_dhw + p_ev + p_pv + p_fix), dt_h)
+            elif cmd.p_import_cap_kw is not None or cmd.p_export_cap_kw is not None:
+                p_bat = self._bat.advance(self._grid_limit_power(
+                    cmd, p_sh + p_dhw + p_ev + p_pv + p_fix, k), dt_h)
             else:
                 p_bat = self._bat.advance(cmd.p_bat_kw, dt_h)
             self._p_bat_prev = p_bat
@@ -409,6 +412,17 @@ class DigitalTwin:
         late_s = g.meter_delay_s + g.response_tau_s + 0.5 * ramp_s
         missed = min(late_s / dt, 1.0)  # share of the change missing from the sub-step's mean
         return ideal - missed * change
+
+    def _grid_limit_power(self, cmd: TwinCommand, rest_kw: float, k: int) -> float:
+        """The battery's power in grid-limit mode: ``p_bat_kw`` unless the grid import (export)
+        with it would pass the cap; then the grid-target loop on the grid meter, with the cap
+        as its target (same meter error, delay and ramp)."""
+        p = cmd.p_bat_kw
+        if cmd.p_import_cap_kw is not None and p + rest_kw > cmd.p_import_cap_kw:
+            return min(p, self._grid_target_power(cmd.p_import_cap_kw, rest_kw, k))
+        if cmd.p_export_cap_kw is not None and p + rest_kw < -cmd.p_export_cap_kw:
+            return max(p, self._grid_target_power(-cmd.p_export_cap_kw, rest_kw, k))
+        return p
 
     def _draw_in_substep(self, i: int, s: int) -> float:
         """Mixed tap water [L] drawn in sub-step ``s`` of interval ``i``."""
