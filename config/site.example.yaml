@@ -54,6 +54,9 @@ rooms:
         - {days: [mon, tue, wed, thu, fri, sat, sun], from: "08:00", to: "20:00", band: [21.0, 25.0]}
       exceptions: []           # e.g. - {from: "2021-12-24T00:00", to: "2021-12-27T00:00", band: [20, 24]}
       plan_margin_k: 0.2       # the MPC plans 0.2 K above the lower bound (back-off)
+      plan_margin_hi_k: 0.5    # … and 0.5 K below the upper one (not below the band's middle):
+                               #   the slab keeps warming the room for ≈ 1 h after the heating
+                               #   stops, which the first-order room model does not see
 
   - name: "273"                # corner room, ≈25 m²: two façades, more loss and more glazing
     # UA = 30 W/K, C = 2.5 kWh/K, glazing 5 m² × g 0.5 = 2.5 m² effective.
