@@ -30,6 +30,24 @@ grace_s: 180
 #   max_pending_bytes: 16000000
 #   max_body_bytes: 256000
 #   docs: false                  # /openapi.json and /docs (token required) when true
+# the DSO over OpenADR 3.1.0, the building as a VEN (README: "Connecting a DSO over OpenADR 3").
+# The client secret comes from a systemd credential (LoadCredential=openadr3-secret:... in the
+# unit); the VTN's address must be in the unit's IPAddressAllow=.
+# dso_openadr3:
+#   vtn_url: https://vtn.dso.example/openadr3/3.1.0
+#   client_id: building-1
+#   client_secret_file: ${CREDENTIALS_DIRECTORY}/openadr3-secret
+#   program: flex-zurich-north   # the DSO's program, by programName
+#   ven_name: building-1         # registered by name (found first, created if missing)
+#   resource_name: building-1-grid
+#   poll_s: 60                   # GET /events every minute (webhooks, if any, come on top)
+#   request_payload_types:       # added to IMPORT/EXPORT_CAPACITY_LIMIT → IMPORT/EXPORT_LIMIT
+#     X_FLEX_POWER_TARGET: POWER
+#   # state_dir: /var/lib/prosumer-daemon/openadr3   # default: beside flex_state
+#   # callback:                  # webhooks: the VTN must reach url (IPAddressAllow= too)
+#   #   listen: 192.168.10.5
+#   #   port: 8790
+#   #   url: http://192.168.10.5:8790/openadr3/notify
 # the operator's status page and /metrics (README: "Status page and metrics"): loopback only by
 # default; with a token, operator tokens come from a systemd credential (LoadCredential=
 # operator-tokens:... in the unit)

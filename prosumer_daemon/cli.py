@@ -300,22 +300,44 @@ def demo(
     out: Path = typer.Option(Path("demo-output"), help="output folder"),
     cycles: int | None = typer.Option(None, min=1, help="run this many cycles instead of --days"),
     seed: int | None = typer.Option(None, help="twin and forecast seed"),
+    openadr3_vtn: str | None = typer.Option(
+        None, "--openadr3-vtn", help="also act as an OpenADR 3.1.0 VEN of this VTN (base URL)"),
+    openadr3_client_id: str | None = typer.Option(
+        None, "--openadr3-client-id", help="the VEN's OAuth2 client id at that VTN"),
+    openadr3_secret_file: Path | None = typer.Option(
+        None, "--openadr3-secret-file", help="file holding the VEN's client secret"),
+    openadr3_program: str = typer.Option(
+        "prosumer-demo", "--openadr3-program", help="the VTN program (programName) to join"),
 ) -> None:
     """The daemon end to end on embedded defaults: digital twin, simulated PLC (OPC UA) and
-    inverter (Modbus TCP) on 127.0.0.1, a SQLite historian, the real cycle in simulated time."""
+    inverter (Modbus TCP) on 127.0.0.1, a SQLite historian, the real cycle in simulated time.
+    With --openadr3-*: the DSO's events from that VTN as requests, reports to it (README:
+    "Connecting a DSO over OpenADR 3")."""
     import asyncio
 
     from prosumer_daemon import app as root
 
+    given = [openadr3_vtn, openadr3_client_id, openadr3_secret_file]
+    if any(v is not None for v in given) and not all(v is not None for v in given):
+        _fail(ValueError("--openadr3-vtn, --openadr3-client-id and --openadr3-secret-file go "
+                         "together"))
+    oadr = None if openadr3_vtn is None else {
+        "vtn_url": openadr3_vtn, "client_id": openadr3_client_id,
+        "secret_file": openadr3_secret_file, "program": openadr3_program}
     try:
         doc = asyncio.run(root.run_demo(out, days, cycles=cycles, seed=seed, echo=typer.echo,
-                                        progress=lambda text: typer.echo(text, err=True)))
+                                        progress=lambda text: typer.echo(text, err=True),
+                                        openadr3=oadr))
     except (ProsumerError, ValueError) as err:
         _fail(err)
     typer.echo(root.comparison_table(doc))
     k = doc["kpis"]
     typer.echo(f"{k['cycles']} cycles in {k['wall_s']:.1f} s; fallbacks {k['fallbacks']}; "
                f"{k['audit_records']} audit records; {k['envelopes']} envelopes")
+    if "openadr3" in k:
+        sent = k["openadr3"]["reports_sent"]
+        typer.echo("OpenADR 3 reports sent: " + ", ".join(f"{n} {kind}" for kind, n in
+                                                          sorted(sent.items())))
     typer.echo(f"wrote {out}")
 
 

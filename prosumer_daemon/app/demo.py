@@ -17,9 +17,14 @@ from prosumer_daemon.app.wiring import (
     flex_stage,
     load_site,
     repo_file,
+    ven_channel_for,
 )
 from prosumer_daemon.control.baseline import RuleBasedController
 from prosumer_daemon.optimization.mpc import MpcController
+
+DEMO_PROGRAM = "prosumer-demo"  # the OpenADR 3 program the demo's VEN looks for by default
+# the demo VEN's payload types besides the capacity limits: a private power target
+DEMO_PAYLOAD_TYPES = {"X_FLEX_POWER_TARGET": "POWER"}
 
 
 def log_to(path: Path, level: str = "INFO"):
@@ -53,6 +58,21 @@ def envelope_figure(latest: Path, png: Path, tz: str) -> Path | None:
     return write_envelope_png(env, png, tz)
 
 
+def ven_channel(openadr3: dict, state_dir: Path, clock):
+    """The demo's OpenADR 3 VEN (``run_demo(openadr3=…)``) for site ``demo-site``."""
+    from prosumer_daemon.runtime.daemon_config import DsoOpenadr3Config
+
+    o = DsoOpenadr3Config(
+        vtn_url=openadr3["vtn_url"], client_id=openadr3["client_id"],
+        client_secret_file=str(openadr3["secret_file"]),
+        program=openadr3.get("program", DEMO_PROGRAM),
+        ven_name=openadr3.get("ven_name", "demo-site"),
+        resource_name=openadr3.get("resource_name", "demo-site-grid"),
+        poll_s=openadr3.get("poll_s", 2.0), state_dir=str(state_dir),
+        request_payload_types=openadr3.get("request_payload_types", DEMO_PAYLOAD_TYPES))
+    return ven_channel_for(o, "demo-site", clock=clock)
+
+
 def plain_opcua(pm):
     """The example PLC map without security (the simulated PLC offers None)."""
     return pm.without_security()
@@ -61,7 +81,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                    cycles: int | None = None, seed: int | None = None, history_days: int = 7,
                    echo=print, faults: dict[int, str | list[str]] | None = None,
                    observe=None, timeseries: bool = True,
-                   read_deadline_s: float = 30.0, progress=None) -> dict:
+                   read_deadline_s: float = 30.0, progress=None,
+                   openadr3: dict | None = None) -> dict:
     """The daemon end to end against the digital twin (see ``prosumer-daemon demo``).
 
     Real code paths: SqlHistorian on SQLite, SimOpcUaServer/SimModbusServer with OpcUaDevice/
@@ -93,7 +114,11 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     (≈ every 10 %) and of identification, which take most of a short run's time.
     With the timeseries, kpis.json carries the storage-corrected emission (as ``simulate``)
     and the figures include ``envelope.png`` (the latest envelope) and shade the accepted DSO
-    windows. Returns kpis.
+    windows. ``openadr3`` (``vtn_url``, ``client_id``, ``secret_file``; optional ``program``,
+    ``ven_name``, ``resource_name``, ``poll_s``, ``request_payload_types``) adds the OpenADR 3
+    VEN channel next to the file channel: the daemon registers with that VTN, takes its events
+    as requests and reports there, all dated in the demo's simulated time; its outbox and state
+    are in ``out/openadr3`` and kpis.json gets ``openadr3`` (what was sent). Returns kpis.
     """
     import asyncio
     import json
@@ -104,6 +129,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     import pandas as pd
     import structlog
 
+    from adapters.dso.channels import Channels
     from adapters.dso.files import FileChannel
     from adapters.historian_sql import (
         SqlAuditStore,
@@ -131,6 +157,10 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     from prosumer_daemon.simulation.testbed import ClosedLoop, PlantDevice
     from prosumer_daemon.simulation.twin import load_twin_config
 
+    if openadr3 is not None:  # a missing secret fails now, not after the twin history
+        from adapters.dso.openadr3.channel import read_secret
+
+        read_secret(openadr3["secret_file"])
     cap_arenas()
     wall0 = _time.perf_counter()
     out = Path(out_dir)
@@ -138,6 +168,10 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     for stale in ("historian.sqlite", "audit.sqlite", "daemon.log.jsonl", "write-journal.json",
                   "flex-state.json"):
         (out / stale).unlink(missing_ok=True)
+    if openadr3 is not None:
+        import shutil
+
+        shutil.rmtree(out / "openadr3", ignore_errors=True)  # a new day: nothing seen yet
     logfile = log_to(out / "daemon.log.jsonl")
     n_cycles = cycles if cycles is not None else int(round(days * 96))
     scn = load_scenario("nov-2021", seed=seed)
@@ -189,6 +223,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     async with SimOpcUaServer(opc_map) as plc, SimModbusServer(mb_map) as inv:
         maps = [plc.point_map, inv.point_map]
         daemon: dict = {"envelopes": 0}
+        sim_now = {"t": start}  # the VEN dates what it receives in simulated time
+        ven_sent: dict = {}
 
         def start_daemon() -> None:
             """What a (re)started daemon process builds: devices, envelope stage (restoring the
@@ -196,7 +232,11 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             if "flex" in daemon:
                 daemon["envelopes"] += daemon["flex"].agent.envelopes
             mpc.set_windows([])
-            daemon["flex"] = flex_stage(site, mpc, FileChannel(out / "dso"), site_id="demo-site",
+            channel = FileChannel(out / "dso")
+            if openadr3 is not None:
+                daemon["ven"] = ven_channel(openadr3, out / "openadr3", lambda: sim_now["t"])
+                channel = Channels([channel, daemon["ven"]])
+            daemon["flex"] = flex_stage(site, mpc, channel, site_id="demo-site",
                                         latest_path=out / "envelope-latest.json",
                                         historian=historian, state_path=out / "flex-state.json")
             plc_dev = OpcUaDevice(plc.point_map)
@@ -212,8 +252,17 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
                                      forecast_deadline_s=read_deadline_s),
                 journal=FileWriteJournal(out / "write-journal.json"))
 
+        def close_ven(flush_s: float) -> None:
+            ven = daemon.pop("ven", None)
+            if ven is not None:
+                ven.close(flush_s)
+                for kind, n in ven.sent.items():
+                    ven_sent[kind] = ven_sent.get(kind, 0) + n
+                ven_sent["left_in_outbox"] = len(ven.outbox)
+
         async def restart_daemon() -> None:
             await daemon["cycle"].close()
+            await asyncio.to_thread(close_ven, 5.0)
             # a new process starts with an empty heap: free the old daemon (its object graph is
             # cyclic, only the cyclic gc frees it) before the new one is built, so two never
             # coexist here and raise this process's memory high-water mark for good
@@ -285,6 +334,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
         async def one(t0):
             act = (faults or {}).get(step["i"])
             idx = step["i"]
+            sim_now["t"] = t0 + chaos.offset
             step["i"] += 1
             t0 = t0 + chaos.offset
             for a in [act] if isinstance(act, str) else (act or []):
@@ -349,6 +399,7 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
             await SimulatedTrigger(start).serve(one, cycles=n_cycles)
         finally:
             await daemon["cycle"].close()
+            await asyncio.to_thread(close_ven, 60.0)  # the reports still waiting go out
     k: dict = {}
     if timeseries:
         df = loop.table()
@@ -359,6 +410,8 @@ async def run_demo(out_dir: str | Path = "demo-output", days: float = 1.0, *,
     k["ev_departure_details"] = [d.__dict__ for d in loop.tracker.departures]
     k["audit_records"] = audit.count()
     k["envelopes"] = daemon["envelopes"] + daemon["flex"].agent.envelopes
+    if openadr3 is not None:
+        k["openadr3"] = {"reports_sent": ven_sent}
     (out / "kpis.json").write_text(json.dumps(k, indent=1) + "\n")
     if timeseries:
         df.to_csv(out / "timeseries.csv", index=False)

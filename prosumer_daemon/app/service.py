@@ -8,6 +8,7 @@ from pathlib import Path
 
 from prosumer_daemon.app.wiring import (
     build_daemon,
+    close_channels,
 )
 from prosumer_daemon.domain.params import SiteParams
 from prosumer_daemon.runtime.envelope_stage import FlexStage
@@ -38,6 +39,7 @@ def once(config: str | Path, *, dry_run: bool = False, at: datetime | None = Non
             return await cycle.run(t0), rows
         finally:
             await cycle.close()
+            await asyncio.to_thread(close_channels, cycle)  # the VEN sends its reports
 
     return asyncio.run(go())
 
@@ -174,6 +176,7 @@ def serve(config: str | Path, *, cycles: int | None = None, period_s: float | No
                 await task
             await page.stop()
             await cycle.close()
+            await asyncio.to_thread(close_channels, cycle)  # the VEN sends its reports
 
     return asyncio.run(main())
 

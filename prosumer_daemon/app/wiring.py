@@ -60,8 +60,9 @@ def memory_field(site: SiteParams):
 def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = ""):
     """The production Cycle from a daemon config (``runtime/daemon_config.py``): SqlHistorian
     and SqlAuditStore from the environment, one OPC UA / Modbus device per point map, the
-    forecast sources (``forecast_inputs``) + historian persistence as forecasts, the file
-    channel if configured."""
+    forecast sources (``forecast_inputs``) + historian persistence as forecasts, the DSO
+    channels configured (file folder, HTTP API, OpenADR 3 VEN; several at once: ``Channels``).
+    Close the VEN's worker with :func:`close_channels` after ``cycle.close()``."""
     import pandas as pd
 
     from adapters.dso.channels import Channels
@@ -98,6 +99,8 @@ def build_daemon(config: str | Path, *, dry_run: bool = False, suffix: str = "")
     if cfg.dso_http is not None:
         http = http_api_for(cfg)
         channels.append(http[1])
+    if cfg.dso_openadr3 is not None:
+        channels.append(ven_channel_for(cfg.dso_openadr3, cfg.site_id))
     channel = None if not channels else channels[0] if len(channels) == 1 else Channels(channels)
     flex = flex_stage(site, mpc, channel, site_id=cfg.site_id, historian=historian,
                       state_path=cfg.flex_state)
@@ -193,6 +196,52 @@ def http_api_for(cfg):
     app = create_app(channel, FileTokens(h.site_tokens_file), max_body_bytes=h.max_body_bytes,
                      docs=h.docs)
     return app, channel
+
+
+def ven_channel_for(o, site_id: str, *, clock=None, state_dir: Path | None = None,
+                    start: bool = True):
+    """The OpenADR 3 VEN channel of a ``dso_openadr3`` block (``runtime.daemon_config``): the
+    secret read from its file, the capacity limits' payload types plus the configured ones;
+    ``clock`` (default: the wall clock) dates what the VEN receives."""
+    from adapters.dso.openadr3.channel import (
+        CallbackSettings,
+        VenChannel,
+        VenSettings,
+        read_secret,
+    )
+    from adapters.dso.openadr3.mapping import DEFAULT_PAYLOAD_TYPES
+
+    cb = o.callback
+    settings = VenSettings(
+        o.vtn_url, o.client_id, read_secret(o.client_secret_file), program=o.program,
+        ven_name=o.ven_name, resource_name=o.resource_name, poll_s=o.poll_s,
+        request_payload_types={**DEFAULT_PAYLOAD_TYPES, **o.request_payload_types},
+        envelope_event=o.envelope_event, timeout_s=o.timeout_s, retries=o.retries,
+        outbox_max=o.outbox_max,
+        callback=None if cb is None else CallbackSettings(cb.listen, cb.port, cb.url))
+    kw = {} if clock is None else {"clock": clock}
+    return VenChannel(settings, site_id=site_id, state_dir=state_dir or Path(o.state_dir),
+                      start=start, **kw)
+
+
+def dso_channels(channel) -> list:
+    """The channels behind ``channel`` (one, or a ``Channels``), in order."""
+    if channel is None:
+        return []
+    return list(getattr(channel, "channels", [channel]))
+
+
+def close_channels(cycle, flush_s: float | None = None) -> None:
+    """Close the DSO channels of ``cycle`` that hold a worker (the OpenADR 3 VEN: it sends
+    what its outbox holds for at most ``flush_s``, then keeps the rest on disk)."""
+    stage = getattr(cycle, "envelope_stage", None)
+    for ch in dso_channels(getattr(stage, "channel", None)):
+        closer = getattr(ch, "close", None)
+        if closer is not None:
+            try:
+                closer(flush_s)
+            except Exception as err:  # closing is best effort
+                cycle.log.warning("dso_channel_close_failed", error=str(err)[:300])
 
 
 def flex_stage(site: SiteParams, mpc: MpcController, channel=None, *, site_id: str = "site",

@@ -50,6 +50,26 @@ are resolved against the file's folder::
       max_pending_bytes: 16000000          # … and their bytes
       max_body_bytes: 256000               # one request body (413 beyond)
       docs: false                          # /openapi.json and /docs (token required) on/off
+    dso_openadr3:                          # optional: the DSO over OpenADR 3.1.0 (the VEN)
+      vtn_url: https://vtn.dso.example/openadr3/3.1.0
+      client_id: building-1
+      client_secret_file: ${CREDENTIALS_DIRECTORY}/openadr3-secret   # LoadCredential=
+      program: flex-zurich-north           # the program, by programName
+      ven_name: building-1                 # registered (idempotently) by name
+      resource_name: building-1-grid-connection
+      poll_s: 60                           # GET /events every poll_s
+      request_payload_types:               # event payload type → request kind
+        IMPORT_CAPACITY_LIMIT: IMPORT_LIMIT
+        EXPORT_CAPACITY_LIMIT: EXPORT_LIMIT
+        X_FLEX_POWER_TARGET: POWER
+      envelope_event: null                 # the envelope event's eventName (null: the event
+                                           # whose reportDescriptors ask for BASELINE)
+      state_dir: /var/lib/prosumer-daemon/openadr3   # outbox and seen events (default:
+                                           # beside flex_state)
+      callback:                            # optional: webhook subscription (polling stays)
+        listen: 0.0.0.0
+        port: 8790
+        url: http://192.168.10.5:8790/openadr3/notify
     status_page:                           # optional: the operator's page (/status) and /metrics
       access: loopback                     # loopback: clients on 127.0.0.1/::1 only; token: an
                                            # operator token (bearer or the page's login)
@@ -85,6 +105,44 @@ class DsoHttpConfig(StrictModel):
     max_pending_bytes: int = Field(16_000_000, ge=1_000, le=1_000_000_000)
     max_body_bytes: int = Field(256_000, ge=1_000, le=10_000_000)
     docs: bool = False
+
+
+class CallbackConfig(StrictModel):
+    """``dso_openadr3.callback``: where the VEN listens for the VTN's webhook notifications."""
+
+    listen: str = Field("127.0.0.1", min_length=1)
+    port: int = Field(ge=1, le=65535)
+    url: str = Field(pattern=r"^https?://[^\s]+$", max_length=8000)
+
+
+class DsoOpenadr3Config(StrictModel):
+    """The DSO over OpenADR 3.1.0: the building as a VEN (``adapters/dso/openadr3``)."""
+
+    vtn_url: str = Field(pattern=r"^https?://[^\s]+$", max_length=2000)
+    client_id: str = Field(min_length=1, max_length=4096)
+    client_secret_file: str = Field(min_length=1)
+    program: str = Field(min_length=1, max_length=128)
+    ven_name: str = Field(min_length=1, max_length=128)
+    resource_name: str = Field(min_length=1, max_length=128)
+    poll_s: float = Field(60.0, ge=0.2, le=3600)
+    request_payload_types: dict[str, Literal["POWER", "IMPORT_LIMIT", "EXPORT_LIMIT"]] = Field(
+        default_factory=lambda: {"IMPORT_CAPACITY_LIMIT": "IMPORT_LIMIT",
+                                 "EXPORT_CAPACITY_LIMIT": "EXPORT_LIMIT"},
+        min_length=1, max_length=16)
+    envelope_event: str | None = Field(None, min_length=1, max_length=128)
+    state_dir: str | None = Field(None, min_length=1)
+    timeout_s: float = Field(5.0, gt=0, le=60)
+    retries: int = Field(2, ge=0, le=5)
+    outbox_max: int = Field(5000, ge=10, le=1_000_000)
+    callback: CallbackConfig | None = None
+
+    @model_validator(mode="after")
+    def _payload_type_names(self):
+        for name in self.request_payload_types:
+            if not 1 <= len(name) <= 128 or not name.strip() or name != name.strip():
+                raise ValueError(f"request_payload_types: {name!r} is not a payload type name "
+                                 "(1 to 128 characters, no surrounding spaces)")
+        return self
 
 
 class _SourceConfig(StrictModel):
@@ -190,6 +248,7 @@ class _Model(StrictModel):
     solve_deadline_s: float = Field(120.0, gt=0, le=600)
     grace_s: float = Field(180.0, gt=0, le=900)
     dso_http: DsoHttpConfig | None = None
+    dso_openadr3: DsoOpenadr3Config | None = None
     status_page: StatusPageConfig | None = None
 
 
@@ -213,6 +272,8 @@ class DaemonConfig:
     # ``forecast_table``, the table source)
     forecasts: ForecastsConfig = ForecastsConfig()
     status_page: StatusPageConfig | None = None  # operator_tokens_file resolved likewise
+    # client_secret_file resolved likewise, state_dir resolved (default: beside flex_state)
+    dso_openadr3: DsoOpenadr3Config | None = None
 
 
 def load_daemon_config(path: str | Path) -> DaemonConfig:
@@ -237,7 +298,32 @@ def load_daemon_config(path: str | Path) -> DaemonConfig:
                         p(m.forecast_table), p(m.dso_folder), p(m.status_file), m.site_id,
                         m.solve_deadline_s, m.grace_s, p(m.ev_schedule), p(m.write_journal),
                         p(m.flex_state), http, forecasts,
-                        status_page=_status_page(doc, m, p))
+                        status_page=_status_page(doc, m, p),
+                        dso_openadr3=_openadr3(doc, m, p))
+
+
+def _openadr3(doc, m: _Model, p) -> DsoOpenadr3Config | None:
+    """``dso_openadr3`` with the secret file (variables expanded) and the state folder
+    resolved; ConfigError naming the key when a variable is unset or no state folder can be
+    told."""
+    o = m.dso_openadr3
+    if o is None:
+        return None
+    problems = []
+    secret = os.path.expandvars(o.client_secret_file)
+    if "$" in secret:
+        problems.append(doc.at(("dso_openadr3", "client_secret_file"), "names an environment "
+                               "variable that is not set (under systemd, CREDENTIALS_DIRECTORY "
+                               "comes with LoadCredential=)"))
+    state = o.state_dir
+    if state is None and m.flex_state is not None:
+        state = str(p(m.flex_state).parent / "openadr3")
+    if state is None:
+        problems.append(doc.at(("dso_openadr3",), "needs state_dir (where the outbox of reports "
+                               "is kept across restarts) or a flex_state beside which it goes"))
+    if problems:
+        raise doc.error(SUBJECT, problems)
+    return o.model_copy(update={"client_secret_file": str(p(secret)), "state_dir": str(p(state))})
 
 
 def _status_page(doc, m: _Model, p) -> StatusPageConfig | None:

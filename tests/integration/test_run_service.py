@@ -287,7 +287,7 @@ def test_check_prints_the_table_and_passes_on_a_correct_setup(tmp_path, monkeypa
     assert len(plc) == 12  # every mapped point, read-only ones included
     assert any("p_sh_kw" in ln and "ns=2;s=MAIN.stSupervisor.fPSh" in ln and "REAL" in ln
                for ln in plc)
-    assert sum(ln.startswith("inverters ") for ln in lines) == 11
+    assert sum(ln.startswith("inverters ") for ln in lines) == 14
     assert sum(ln.startswith("historian ") for ln in lines) == 7
     assert svc.plc.write_counts == {} and svc.inv.write_counts == {}  # read-only
     assert not (tmp_path / "audit.sqlite").exists()
@@ -318,7 +318,7 @@ def test_once_dry_run_checks_devices_and_writes_nothing(tmp_path, monkeypatch):
     dry = run(body)
     assert dry.exit_code == 0, dry.output
     assert "DRY RUN, nothing written" in dry.output
-    assert "devices: every mapped point verified (23 points)" in dry.output
+    assert "devices: every mapped point verified (26 points)" in dry.output
     assert "read back" not in dry.output and "would write" in dry.output
     assert svc.plc.write_counts == {} and svc.inv.write_counts == {}
 
