@@ -212,3 +212,4 @@ flex:                          # flexibility envelope and DSO requests (optional
   plan_tolerance_share: 0.5    # plans hold a window within this share of its tolerance
   battery_reserve_kw: 1.5      # grid-target mode: battery power kept free both ways in windows
   comfort_margin_k: 0.3        # rooms planned this far above their band in windows and rebound
+  soc_headroom_pct: 3.0        # battery/EV charge kept free in windows (and in the bounds)

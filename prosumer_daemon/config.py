@@ -370,6 +370,8 @@ class FlexConfig(StrictModel):
     battery_reserve_kw: Annotated[Num, require(lambda v: 0 <= v <= 10,
                                                "must be in [0, 10] kW")] = 1.5
     comfort_margin_k: Annotated[Num, require(lambda v: 0 <= v <= 2, "must be in [0, 2] K")] = 0.3
+    soc_headroom_pct: Annotated[Num, require(lambda v: 0 <= v <= 20,
+                                             "must be in [0, 20] %")] = 3.0
 
 
 class SiteConfig(StrictModel):
@@ -719,7 +721,8 @@ def to_site_params(cfg: SiteConfig) -> SiteParams:
                         energy_margin_rel=cfg.flex.energy_margin_rel,
                         plan_tolerance_share=cfg.flex.plan_tolerance_share,
                         battery_reserve_kw=cfg.flex.battery_reserve_kw,
-                        comfort_margin_k=cfg.flex.comfort_margin_k),
+                        comfort_margin_k=cfg.flex.comfort_margin_k,
+                        soc_headroom_pct=cfg.flex.soc_headroom_pct),
     )
 
 

@@ -214,6 +214,9 @@ class FlexParams:
     ``battery_reserve_kw``: with ``grid_target_mode``, the battery power a plan keeps free in each
     direction on window steps (and the energy bounds on every step), so the inverter's loop can
     absorb what the other assets do differently from the plan within a quarter hour.
+    ``soc_headroom_pct``: on window steps (and in the energy bounds) battery and EV keep this
+    much charge free below 100 % and the battery as much above 0 % (a store already beyond
+    only may not go further): room for what the held power meets off-plan.
     ``comfort_margin_k``: from a window's start to its end plus the rebound horizon, the MPC and
     the verification plan the rooms this much above their lower bound (soft, like the bound):
     a reserve against disturbances the plan cannot see while the power is held.
@@ -232,6 +235,7 @@ class FlexParams:
     plan_tolerance_share: float = 0.5
     battery_reserve_kw: float = 1.5
     comfort_margin_k: float = 0.3
+    soc_headroom_pct: float = 3.0
 
 
 @dataclass(frozen=True)

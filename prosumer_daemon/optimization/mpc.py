@@ -139,6 +139,12 @@ def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
     ocp.terminal_g_per_kwh.value = (ocp.site.weights.terminal_share
                                     * float(np.average(x.ci_g_per_kwh, weights=ocp.grid.dt_h)))
     ocp.p_fix.value = x.p_fix_kw
+    h = ocp.site.flex.soc_headroom_pct
+    for blk, hi, lo in ocp.soc_caps:
+        x0 = float(blk.x0.value)
+        hi.value = max(100.0 - h, x0)
+        if lo is not None:
+            lo.value = min(h, x0)
     ocp.p_pv_hat.value = x.p_pv_hat_kw
     ocp.inv_cop_sh.value = x.inv_cop_sh
     ocp.big_m.value = x.big_m_kw

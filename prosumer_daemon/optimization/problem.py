@@ -149,6 +149,7 @@ class StorageBlock:
     def __init__(self, name: str, p: BatteryParams, grid: TimeGrid, site: SiteParams, pwl: bool,
                  n_bin_setting: int | None, ev: bool):
         n = grid.n
+        self.name = name
         base = storage_coefficients(p, site.model_dt_min / 60.0)
         rs = resample(base.a, np.zeros(grid.n_base), grid)
         self.a = rs.a
@@ -315,6 +316,7 @@ class OcpProblem:
             if tracking.hard_tol_kw is not None:
                 cons += [dev <= tracking.hard_tol_kw, dev >= -tracking.hard_tol_kw]
         self.p_import_cap = self.p_export_cap = None
+        self.soc_caps: list = []  # (storage block, upper cap, lower cap or None): _soc_headroom
         if tracking is not None:
             hard = tracking.hard_tol_kw is not None
             for kind, steps in (("import", tracking.import_steps),
@@ -335,8 +337,10 @@ class OcpProblem:
                     cons.append(flow <= cap + over.slack)
             if hard and tracking.any:
                 cons += self.bat.reserve(site, tracking.all_steps, with_taper=True)
+                cons += self._soc_headroom(tracking.all_steps)
         if reserve_all:
             cons += self.bat.reserve(site, np.arange(n), with_taper=False)
+            cons += self._soc_headroom(np.arange(n))
         self.terminal_g_per_kwh = cp.Parameter(name="terminal_g_per_kwh", nonneg=True)
         self.costs = Costs(
             emissions_g=self.ci_dt @ self.p_gtb,
@@ -354,6 +358,26 @@ class OcpProblem:
                             + self.ev.constraints + cons
                             + [pen_c for p in penalties.values() for pen_c in p.constraints])
         self.problem = cp.Problem(cp.Minimize(objective), self.constraints)
+
+    def _soc_headroom(self, idx: np.ndarray) -> list:
+        """On steps ``idx`` (window steps; every step in the energy bounds) battery and EV keep
+        ``FlexParams.soc_headroom_pct`` of charge free below 100 %, the battery as much above
+        0 %: what a held power meets that the plan did not foresee (a taper that comes early,
+        an asset off-plan) lands in that room instead of in the delivery. The caps are
+        Parameters (``soc_caps``) set each solve so that a store already beyond one only has to
+        not go further (``set_parameters``)."""
+        if self.site.flex.soc_headroom_pct <= 0 or len(idx) == 0:
+            return []
+        cons = []
+        for blk, floor in ((self.bat, True), (self.ev, False)):
+            hi = cp.Parameter(name=f"{blk.name}_soc_cap_hi", nonneg=True)
+            cons.append(blk.soc[1:][idx] <= hi)
+            lo = None
+            if floor:  # not the EV: a trip may take it lower whatever the plan does
+                lo = cp.Parameter(name=f"{blk.name}_soc_cap_lo", nonneg=True)
+                cons.append(blk.soc[1:][idx] >= lo)
+            self.soc_caps.append((blk, hi, lo))
+        return cons
 
     @property
     def parameters(self) -> dict[str, cp.Parameter]:

@@ -402,3 +402,29 @@ def test_rooms_are_planned_above_the_flex_comfort_margin_in_a_window(relaxed):
     assert gap_without.min() < 0.1  # at the band without a margin (the test can fail)
     assert gap_with.min() > 0.5 - 0.05
     assert with_m.deficit_kh()[room] <= without.deficit_kh()[room] + 1e-6  # no cost vs the band
+
+
+def test_window_steps_keep_the_soc_headroom_and_a_store_beyond_it_only_stays():
+    """A held high power fills the stores: with ``flex.soc_headroom_pct`` the plan stops 3 %
+    short of full on window steps (without it, it fills up); a battery that starts above the
+    cap is not forced down, only kept from rising."""
+    from prosumer_daemon.optimization.mpc import TrackingWindow
+    from tests.support.plans import evening_forecasts
+
+    fc = evening_forecasts()
+    t0 = fc.t0_utc
+    win = TrackingWindow(t0 + timedelta(hours=1), t0 + timedelta(hours=4), 9.0)
+    base = site()
+    soc_end = {}
+    for h in (0.0, 3.0):
+        s = replace(base, flex=replace(base.flex, soc_headroom_pct=h))
+        ctl = MpcController(s)
+        plan = ctl.verify(state(s, soc_bat=70.0, soc_ev=85.0, ev_connected=True), fc, win, 0.25)
+        inside = [k + 1 for k, t in enumerate(plan.starts_utc) if win.start_utc <= t < win.end_utc]
+        soc_end[h] = (plan.soc_bat_pct[inside].max(), plan.soc_ev_pct[inside].max())
+    assert soc_end[0.0][0] > 99.0 or soc_end[0.0][1] > 99.0  # it does fill up without
+    assert soc_end[3.0][0] <= 97.0 + 1e-6 and soc_end[3.0][1] <= 97.0 + 1e-6
+    s = replace(base, flex=replace(base.flex, soc_headroom_pct=3.0))
+    high = MpcController(s).verify(state(s, soc_bat=99.0, soc_ev=85.0, ev_connected=True), fc,
+                                   replace(win, power_kw=3.0), 0.25)
+    assert high.soc_bat_pct.max() <= 99.0 + 1e-6
