@@ -171,20 +171,20 @@ def report(bl: BlClient, url: str, out: Path, limit: dict, bad: dict, lim_start,
         ts = ts.set_index("start_utc")
         print("\n  interval (local)  limit  import(measured)  READING  within limit + "
               f"{TOLERANCE_KW}")
-        t, worst, n = lim_start, 0.0, 0
+        t, largest, n = lim_start, float("-inf"), 0
         while t < lim_end:
             key = pd.Timestamp(t.astimezone(ZoneInfo("UTC")))
             imp = float(ts.loc[key, "p_gtb_kw"]) if key in ts.index else float("nan")
             rd = reading.get(t.astimezone(ZoneInfo("UTC")).strftime("%Y-%m-%dT%H:%M:%SZ"))
             within = imp <= limit_kw + TOLERANCE_KW + 1e-9
-            worst = max(worst, imp - limit_kw)
+            largest = max(largest, imp)
             n += within
             print(f"  {t:%H:%M}            {limit_kw:4.1f}   {imp:8.2f}         "
                   f"{'-' if rd is None else f'{rd:6.2f}'}    {'yes' if within else 'NO'}")
             t += Q
         check(n == int((lim_end - lim_start) / Q), f"measured import ≤ limit + tolerance in "
-              f"every interval ({n} of {int((lim_end - lim_start) / Q)}; worst {worst:+.2f} kW "
-              "over the limit)")
+              f"every interval ({n} of {int((lim_end - lim_start) / Q)}; largest "
+              f"{largest:.2f} kW)")
     check(bool(deliveries), f"a delivery READING report for the limit ({len(reading)} intervals)")
     n_env = len(by.get("envelope", []))
     kpis = json.loads((out / "demo" / "kpis.json").read_text()) if (

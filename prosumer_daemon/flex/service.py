@@ -227,7 +227,10 @@ class FlexService:
                                f"{req.window_start.isoformat()}; {n_steps * 0.25:g} h asked", env,
                                self._feasible(env, i, n_steps, p))
         for c in self.commitments.values():
-            if (c.key != req.request_id and c.state in ACTIVE
+            # an import cap and an export cap may share a window (an operating envelope)
+            caps_both_ways = limit and {c.request.kind, req.kind} == {"IMPORT_LIMIT",
+                                                                      "EXPORT_LIMIT"}
+            if (c.key != req.request_id and c.state in ACTIVE and not caps_both_ways
                     and req.window_start < c.end and c.start < req.window_end):
                 return self._reply(req, now, "REJECTED", "OVERLAPS_ACTIVE_REQUEST",
                                    f"overlaps request {c.key} ({c.start.isoformat()} … "

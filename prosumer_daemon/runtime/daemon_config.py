@@ -63,7 +63,8 @@ are resolved against the file's folder::
         EXPORT_CAPACITY_LIMIT: EXPORT_LIMIT
         X_FLEX_POWER_TARGET: POWER
       envelope_event: null                 # the envelope event's eventName (null: the event
-                                           # whose reportDescriptors ask for BASELINE)
+                                           # whose reportDescriptors ask for BASELINE and
+                                           # that carries no request)
       state_dir: /var/lib/prosumer-daemon/openadr3   # outbox and seen events (default:
                                            # beside flex_state)
       callback:                            # optional: webhook subscription (polling stays)

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -96,3 +97,24 @@ def test_the_shipped_example_config_still_loads():
     assert "# dso_openadr3:" in text
     unit = (root / "deploy/prosumer-daemon.service").read_text()
     assert "openadr3-secret:/etc/prosumer-daemon/credentials/" in unit
+
+
+def test_the_readme_example_loads_as_it_stands_and_with_its_options_uncommented(
+        tmp_path, monkeypatch):
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path / "creds"))
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Connecting a DSO over OpenADR 3", 1)[1]
+    block = section.split("```yaml\n", 1)[1].split("```", 1)[0]
+    as_shipped = yaml.safe_load(block)["dso_openadr3"]
+    o = load_daemon_config(_write(tmp_path, as_shipped, flex_state="state/flex.json")
+                           ).dso_openadr3
+    assert (o.program, o.ven_name, o.poll_s, o.callback) == (
+        "flex-zurich-north", "building-1", 60.0, None)
+    assert o.client_secret_file == str(tmp_path / "creds" / "openadr3-secret")
+    assert o.request_payload_types == {"X_FLEX_POWER_TARGET": "POWER"}  # + the two limits
+    every = re.sub(r"^(\s+)# (\w+:)", r"\1\2", block, flags=re.MULTILINE)
+    assert every.count("\n") == block.count("\n") and every != block
+    o = load_daemon_config(_write(tmp_path, yaml.safe_load(every)["dso_openadr3"])).dso_openadr3
+    assert (o.envelope_event, o.state_dir, o.timeout_s, o.retries, o.outbox_max) == (
+        "envelope", "/var/lib/prosumer-daemon/openadr3", 5.0, 2, 5000)
+    assert (o.callback.listen, o.callback.port) == ("192.168.10.5", 8790)

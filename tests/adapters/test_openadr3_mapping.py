@@ -96,7 +96,8 @@ def test_the_programs_descriptor_gives_the_units_when_the_event_has_none():
 
 def test_different_values_split_into_runs_and_gaps_split_too():
     runs = m.runs(event([2.0, 2.0, 1.0, 1.0, 2.0]), [], TYPES)
-    assert [(r.power_kw, len(r.spans)) for r in runs] == [(2.0, 2), (1.0, 2), (2.0, 1)]
+    assert [(r.power_kw, len(r.spans), r.key) for r in runs] == [(2.0, 2, 10), (1.0, 2, 12),
+                                                                  (2.0, 1, 14)]
     ev = event([2.0, 2.0], intervals=[
         {"id": 1, "intervalPeriod": {"start": T.isoformat(), "duration": "PT15M"},
          "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [2.0]}]},
@@ -107,10 +108,8 @@ def test_different_values_split_into_runs_and_gaps_split_too():
 
 
 def test_request_ids_and_revisions():
-    a, b = m.request_id("http://vtn/", "event-7"), m.request_id("http://vtn", "event-7")
-    assert a == b == uuid.uuid5(m.NAMESPACE, "http://vtn|event-7")
-    assert m.request_id("http://vtn", "event-7", 1) == uuid.uuid5(m.NAMESPACE,
-                                                                  "http://vtn|event-7|1")
+    a, b = m.request_id("http://vtn/", "event-7", 10), m.request_id("http://vtn", "event-7", 10)
+    assert a == b == uuid.uuid5(m.NAMESPACE, "http://vtn|event-7|10")
     ev = event([2.0])
     assert m.event_revision(ev) == 1
     later = ev.model_copy(update={"modificationDateTime": ev.createdDateTime
@@ -131,6 +130,10 @@ def test_request_ids_and_revisions():
                    intervals=[{"id": 1, "payloads": [
                        {"type": "IMPORT_CAPACITY_LIMIT", "values": [-1.0]}]}]), "negative"),
     (lambda: event([2.0], intervalPeriod=None), "no start"),
+    (lambda: event([2.0, 2.0], intervals=[
+        {"id": 3, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [1.0]}]},
+        {"id": 3, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [1.0]}]}]),
+     "ids repeat"),
     (lambda: event([2.0], intervals=[
         {"id": 1, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [1.0]}]},
         {"id": 2, "payloads": [{"type": "EXPORT_CAPACITY_LIMIT", "values": [1.0]}]}]),
@@ -151,7 +154,7 @@ def test_events_that_cannot_be_requests_say_why(ev, words):
 
 def test_the_flex_request_is_the_building_message():
     [run] = m.runs(event([2.0] * 4), [], TYPES)
-    rid = m.request_id("http://vtn", "event-7")
+    rid = m.request_id("http://vtn", "event-7", run.key)
     msg = m.flex_request(run, rid=rid, revision=3, site_id=FLEX_SITE, sent_at=T,
                          sender="flex-north")
     assert (msg["type"], msg["request_id"], msg["revision"], msg["kind"], msg["power_kw"],
@@ -179,8 +182,12 @@ def test_every_report_body_is_valid_openadr():
     assert {p["type"]: p["values"] for p in iv["payloads"]}[m.FEASIBLE_KW] == [-1.0, 2.0]
     _report_ok(m.status_report({"request_id": rid, "revision": 2, "status": "STARTED"},
                                target, "building-1", "grid"))
-    _report_ok(m.malformed_report(target, "bad", "building-1", "grid"))
-    _report_ok(m.reject_ids_report("event-7", [], "", "bad", "building-1", "grid"))
+    _report_ok(m.reject_report("event-7", target.intervals, target.version, "bad",
+                               "building-1", "grid"))
+    _report_ok(m.reject_report("event-7", [3, 4], "", "bad", "building-1", "grid"))
+    ids = m.reject_report("event-7", [], "", "bad", "building-1", "grid")
+    _report_ok(ids)
+    assert [iv["id"] for iv in ids["resources"][0]["intervals"]] == [0]
     rows = [{"start": (FLEX_T0 + k * timedelta(minutes=15)).isoformat(), "measured_kw": v,
              "quality": q} for k, (v, q) in enumerate([(1.0, "DIRECT_READ"), (3.0, "MISSING"),
                                                        (2.0, "DIRECT_READ"),
@@ -206,3 +213,63 @@ def test_durations_round_trip():
     assert m.iso_duration(timedelta(hours=1, minutes=15)) == "PT1H15M"
     with pytest.raises(ValueError, match="ISO 8601"):
         m.parse_duration("15 minutes")
+
+
+def test_interval_periods_inherit_from_the_event_and_override_it():
+    """The event's start opens the first interval, each further interval starts where the one
+    before it ends, the event's duration applies unless an interval has its own, and an
+    interval's own start overrides (here: after a gap)."""
+    limit = "IMPORT_CAPACITY_LIMIT"
+    ev = event([2.0], duration="PT15M", intervals=[
+        {"id": 1, "payloads": [{"type": limit, "values": [2.0]}]},
+        {"id": 2, "intervalPeriod": {"duration": "PT30M"},
+         "payloads": [{"type": limit, "values": [2.0]}]},
+        {"id": 3, "payloads": [{"type": limit, "values": [1.0]}]},
+        {"id": 4, "intervalPeriod": {"start": (T + timedelta(hours=2)).isoformat()},
+         "payloads": [{"type": limit, "values": [1.0]}]}])
+    got = [(s.interval_id, s.start - T, s.end - s.start) for s in m.spans(ev, [], TYPES)]
+    q = timedelta(minutes=15)
+    assert got == [(1, 0 * q, q), (2, q, 2 * q), (3, 3 * q, q), (4, 8 * q, q)]
+    assert [(r.key, r.power_kw, r.start - T, r.end - T) for r in m.runs(ev, [], TYPES)] == [
+        (1, 2.0, 0 * q, 3 * q), (3, 1.0, 3 * q, 4 * q), (4, 1.0, 8 * q, 9 * q)]
+
+
+def test_a_run_keeps_its_key_when_the_event_is_split_or_extended():
+    before = m.runs(event([2.0] * 4), [], TYPES)
+    split = m.runs(event([2.0, 2.0, 1.0, 1.0]), [], TYPES)
+    longer = m.runs(event([2.0] * 6), [], TYPES)
+    assert [r.key for r in before] == [10] and [r.key for r in split] == [10, 12]
+    assert [r.key for r in longer] == [10] and longer[0].content() != before[0].content()
+
+
+def test_the_envelope_event_is_the_one_without_a_request():
+    asks = [{"payloadType": "BASELINE", "readingType": "FORECAST"}]
+    envelope = event([2.0], intervals=[], reportDescriptors=asks)
+    limit_asking_a_baseline = event([2.0], reportDescriptors=asks)
+    assert m.is_envelope_event(envelope, None, TYPES)
+    assert not m.is_envelope_event(limit_asking_a_baseline, None, TYPES)
+    assert not m.is_envelope_event(event([2.0]), None, TYPES)
+    named = event([2.0], intervals=[], eventName="flex envelope")
+    assert m.is_envelope_event(named, "flex envelope", TYPES)
+    assert not m.is_envelope_event(envelope, "flex envelope", TYPES)
+
+
+def test_strict_bodies_refuse_undeclared_properties():
+    report = {"eventID": "e-1", "clientName": "b1",
+              "resources": [{"resourceName": "r", "intervals": []}]}
+    assert spec().errors("reportRequest", {**report, "programID": "p-1"}) == []  # the spec
+    [err] = spec().errors("reportRequest", {**report, "programID": "p-1"}, strict=True)
+    assert "programID" in err
+    typo = {**report, "resources": [{"resourceName": "r", "intervals": [
+        {"id": 0, "intervalPeriod": {"start": "2021-11-15T16:00:00Z", "duraton": "PT15M"},
+         "payloads": []}]}]}
+    assert any("duraton" in e for e in spec().errors("reportRequest", typo, strict=True))
+    assert spec().errors("venRequest", {"objectType": "VEN_VEN_REQUEST", "venName": "v"},
+                         strict=True) == []
+
+
+def test_the_readme_lists_every_private_payload_type():
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    section = readme.split("### Connecting a DSO over OpenADR 3", 1)[1].split("\n## ", 1)[0]
+    for name in m.PRIVATE:
+        assert f"`{name}`" in section, name

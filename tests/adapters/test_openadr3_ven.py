@@ -11,13 +11,14 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 import uuid
 from datetime import timedelta
 
 import httpx
 import pytest
 
-from adapters.dso.openadr3.client import VtnError
+from adapters.dso.openadr3.client import VtnClient, VtnError, renew_after_s
 from adapters.dso.openadr3.mapping import NAMESPACE
 from adapters.dso.openadr3.vtn_double import limit_event
 from prosumer_daemon.flex.messages import ActivationState
@@ -79,6 +80,17 @@ def _cycle(ch, svc, env=None):
     return actions
 
 
+def _accepted(vtn, tmp_path, n: int = 8):
+    """A 5-kW import limit over ``n`` quarter hours from W0: created, handed over, answered."""
+    body = limit_event(vtn.program["id"], W0, n, 5.0)
+    ev = vtn.bl.create_event(body)
+    ch = vtn.channel(tmp_path)
+    svc = make_service()
+    assert ch.run_once()
+    _cycle(ch, svc)
+    return body, ev, ch, svc
+
+
 def test_registration_is_idempotent_by_name(vtn, tmp_path):
     for k in range(2):  # two processes, the second with an empty state folder
         ch = vtn.channel(tmp_path / f"p{k}")
@@ -90,6 +102,28 @@ def test_registration_is_idempotent_by_name(vtn, tmp_path):
     assert [(r["resourceName"], r["venID"]) for r in resources] == [
         ("building-1-grid", vens[0]["id"])]
     assert vtn.ven_violations() == []
+
+
+def test_the_double_refuses_what_a_strict_vtn_refuses(vtn):
+    ven = {"Authorization": f"Bearer {_token(vtn.url, VEN_ID, VEN_SECRET)}"}
+    report = {"eventID": vtn.envelope_event["id"], "clientName": "building-1",
+              "resources": [{"resourceName": "r", "intervals": []}]}
+    r = httpx.post(f"{vtn.url}/reports", json={**report, "programID": vtn.program["id"]},
+                   headers=ven)  # 3.0's report field: not in 3.1.0's reportRequest
+    assert r.status_code == 400 and "programID" in r.json()["detail"]
+    r = httpx.post(f"{vtn.url}/reports", content=json.dumps(report),
+                   headers={**ven, "Content-Type": "text/plain"})
+    assert r.status_code == 415
+    bl_form = {"objectType": "BL_VEN_REQUEST", "clientID": VEN_ID, "venName": "v",
+               "targets": ["everything"]}  # a VEN may not give itself targets
+    r = httpx.post(f"{vtn.url}/vens", json=bl_form, headers=ven)
+    assert r.status_code == 400 and "VEN_" in r.json()["detail"]
+    hidden = vtn.bl.create_event({**limit_event(vtn.program["id"], W0, 4, 3.0),
+                                  "targets": ["another-building"]})
+    assert httpx.get(f"{vtn.url}/events/{hidden['id']}", headers=ven).status_code == 404
+    r = httpx.post(f"{vtn.url}/reports", json={**report, "eventID": hidden["id"]}, headers=ven)
+    assert r.status_code == 409
+    assert httpx.post(f"{vtn.url}/reports", json=report, headers=ven).status_code == 201
 
 
 def test_the_double_enforces_ven_and_bl_scopes(vtn):
@@ -119,7 +153,7 @@ def test_capacity_limit_event_becomes_one_request_and_is_acknowledged_per_interv
     ch = vtn.channel(tmp_path)
     assert ch.run_once(), ch.status()
     got = _pending(ch)
-    rid = str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}"))
+    rid = str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|0"))
     assert [(m["type"], m["kind"], m["request_id"], m["power_kw"], m["revision"], m["site_id"])
             for m in got] == [("FlexRequest", "IMPORT_LIMIT", rid, 5.0, 1, FLEX_SITE)]
     assert (got[0]["window_start"], got[0]["window_end"]) == (
@@ -211,12 +245,7 @@ def test_envelope_report_every_cycle(vtn, tmp_path):
 
 
 def test_modification_is_a_new_revision_and_an_unchanged_run_keeps_its_own(vtn, tmp_path):
-    body = limit_event(vtn.program["id"], W0, 8, 5.0)
-    ev = vtn.bl.create_event(body)
-    ch = vtn.channel(tmp_path)
-    svc = make_service()
-    assert ch.run_once()
-    _cycle(ch, svc)
+    body, ev, ch, svc = _accepted(vtn, tmp_path)
     ev2 = vtn.bl.update_event(ev["id"], {**body, "intervals": [
         {**iv, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [4.0]}]}
         for iv in body["intervals"]]})
@@ -234,12 +263,7 @@ def test_modification_is_a_new_revision_and_an_unchanged_run_keeps_its_own(vtn, 
 
 
 def test_a_modified_event_is_answered_and_replaces_the_request(vtn, tmp_path):
-    body = limit_event(vtn.program["id"], W0, 8, 5.0)
-    ev = vtn.bl.create_event(body)
-    ch = vtn.channel(tmp_path)
-    svc = make_service()
-    assert ch.run_once()
-    _cycle(ch, svc)
+    body, ev, ch, svc = _accepted(vtn, tmp_path)
     vtn.bl.update_event(ev["id"], {**body, "intervals": [
         {**iv, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [4.0]}]}
         for iv in body["intervals"]]})
@@ -247,7 +271,7 @@ def test_a_modified_event_is_answered_and_replaces_the_request(vtn, tmp_path):
     actions = _cycle(ch, svc)
     assert [a.detail for a in actions if a.message_type == "FlexRequestResponse"] == [
         "ACCEPTED"]
-    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}")
+    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|0")
     assert svc.commitments[rid].request.power_kw == 4.0
     acks = _reports(vtn, ev["id"], "ack")
     assert len(acks) == 2 and acks[0]["reportName"] != acks[1]["reportName"]
@@ -263,16 +287,12 @@ def test_split_values_give_one_request_per_run(vtn, tmp_path):
     assert [(m["power_kw"], m["window_start"][11:16], m["window_end"][11:16]) for m in got] == [
         (5.0, "16:30", "17:00"), (3.0, "17:00", "17:45"), (5.0, "17:45", "18:00")]
     assert [m["request_id"] for m in got] == [
-        str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|{k}")) for k in range(3)]
+        str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|{k}")) for k in (0, 2, 5)]
 
 
 def test_deleted_event_revokes_its_request_and_sends_no_report(vtn, tmp_path):
-    ev = vtn.bl.create_event(limit_event(vtn.program["id"], W0, 8, 5.0))
-    ch = vtn.channel(tmp_path)
-    svc = make_service()
-    assert ch.run_once()
-    _cycle(ch, svc)
-    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}")
+    _, ev, ch, svc = _accepted(vtn, tmp_path)
+    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|0")
     assert svc.commitments[rid].state == ActivationState.SCHEDULED
     n_reports = len(vtn.double.objects("reports"))
     vtn.bl.delete_event(ev["id"])
@@ -289,16 +309,11 @@ def test_deleted_event_revokes_its_request_and_sends_no_report(vtn, tmp_path):
 
 
 def test_cancelled_event_revokes_and_reports_the_status(vtn, tmp_path):
-    body = limit_event(vtn.program["id"], W0, 8, 5.0)
-    ev = vtn.bl.create_event(body)
-    ch = vtn.channel(tmp_path)
-    svc = make_service()
-    assert ch.run_once()
-    _cycle(ch, svc)
+    body, ev, ch, svc = _accepted(vtn, tmp_path)
     vtn.bl.update_event(ev["id"], {**body, "intervals": []})
     assert ch.run_once(poll=True)
     _cycle(ch, svc)
-    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}")
+    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|0")
     assert svc.commitments[rid].state == ActivationState.REVOKED
     statuses = [_values(r["resources"][0]["intervals"][0], "X_FLEX_STATUS")[0]
                 for r in _reports(vtn, ev["id"], "status")]
@@ -307,11 +322,7 @@ def test_cancelled_event_revokes_and_reports_the_status(vtn, tmp_path):
 
 
 def test_duplicate_and_replayed_events_are_idempotent(vtn, tmp_path):
-    ev = vtn.bl.create_event(limit_event(vtn.program["id"], W0, 8, 5.0))
-    ch = vtn.channel(tmp_path)
-    svc = make_service()
-    assert ch.run_once()
-    _cycle(ch, svc)
+    _, ev, ch, svc = _accepted(vtn, tmp_path)
     for _ in range(2):  # polled again: nothing new
         assert ch.run_once(poll=True)
         assert ch.receive() == []
@@ -425,7 +436,21 @@ def test_tokens_are_renewed_on_expiry_and_before_it(vtn, tmp_path):
     now[0] += 0.8 * 3600 + 1  # 80 % of its life: renewed before the VTN refuses it
     assert ch.run_once(poll=True)
     assert ch.client.tokens_fetched == 3 and len(vtn.double.unauthorized) == 1
+    vtn.double.token_ttl_s = 30  # a short-lived token: renewed at half its life, not per call
+    now[0] += 3600
+    assert ch.run_once(poll=True) and ch.client.tokens_fetched == 4
+    now[0] += 14
+    assert ch.run_once(poll=True) and ch.client.tokens_fetched == 4
+    now[0] += 2
+    assert ch.run_once(poll=True) and ch.client.tokens_fetched == 5
+    assert len(vtn.double.unauthorized) == 1
     assert vtn.ven_violations() == []
+
+
+@pytest.mark.parametrize(("life_s", "after_s"), [(3600, 2880), (300, 240), (120, 60),
+                                                  (30, 15), (1, 0.5)])
+def test_when_a_token_is_renewed(life_s, after_s):
+    assert renew_after_s(life_s) == pytest.approx(after_s)
 
 
 def test_wrong_secret_is_an_error_and_nothing_else_happens(vtn, tmp_path):
@@ -437,7 +462,7 @@ def test_wrong_secret_is_an_error_and_nothing_else_happens(vtn, tmp_path):
 
 def test_a_slow_vtn_never_blocks_the_daemon(vtn, tmp_path):
     vtn.bl.create_event(limit_event(vtn.program["id"], W0, 4, 5.0))
-    ch = vtn.channel(tmp_path, timeout_s=30.0)
+    ch = vtn.channel(tmp_path, timeout_s=60.0)  # a call to the held VTN lasts 60 s or more
     assert ch.run_once()
     vtn.double.hold()  # from now on the VTN does not answer
     ch.start()  # the worker thread: it will sit in a call to the VTN
@@ -451,7 +476,7 @@ def test_a_slow_vtn_never_blocks_the_daemon(vtn, tmp_path):
 
     t = threading.Thread(target=cycle)
     t.start()
-    t.join(60)  # liveness bound only; the cycle must not need the VTN at all
+    t.join(45)  # below the time-out: the cycle must not need the VTN at all
     assert done.is_set() and not vtn.double.gate.is_set()
     assert len(ch.outbox) >= 2  # the envelope and the answer wait
     vtn.double.release()
@@ -500,3 +525,128 @@ def test_tokens_and_secrets_never_in_logs(tmp_path, caplog):
     finally:
         v.bl.close()
         v.server.stop()
+
+
+def test_retries_are_bounded_and_a_pass_keeps_its_deadline(vtn, tmp_path):
+    ch = vtn.channel(tmp_path, retries=2, timeout_s=1.0)
+    assert ch.run_once()
+    vtn.double.down = True  # 503 on every call: retried twice, then given up
+    before = len(vtn.double.calls)
+    with pytest.raises(VtnError) as err:
+        ch.client.call("GET", "/events", params={"programID": vtn.program["id"]})
+    assert err.value.kind == "http" and err.value.status == 503
+    assert len(vtn.double.calls) - before == 3
+    vtn.double.down = False
+    vtn.double.hold()  # no answer at all: the pass ends by its budget
+    t = time.monotonic()
+    assert not ch.run_once(budget_s=2.0, poll=True)
+    assert time.monotonic() - t < 2.0 + 1.0 + 5.0  # budget + one call's time-out + slack
+    vtn.double.release()
+    assert ch.run_once(poll=True)
+    assert vtn.ven_violations() == []
+
+
+@pytest.mark.parametrize("status", [400, 413])  # 413: e.g. a proxy's body size limit
+def test_a_report_the_vtn_refuses_for_good_is_filed_and_the_others_go_on(vtn, tmp_path,
+                                                                         status):
+    ev = vtn.bl.create_event(limit_event(vtn.program["id"], W0, 4, 5.0))
+    ch = vtn.channel(tmp_path)
+    assert ch.run_once()
+    svc = make_service()
+    publish_envelope(ch, svc, make_envelope())
+    pump(ch, svc, FLEX_T0)
+    assert [e["kind"] for _, e in ch.outbox.entries()] == ["envelope", "ack", "status"]
+    vtn.double.fail_next = [status]  # the first report is refused for good: not retried
+    assert ch.run_once(poll=False)
+    failed = sorted(p.name for p in (tmp_path / "outbox" / "failed").iterdir())
+    assert len(failed) == 2 and failed[1] == failed[0] + ".reason.txt"
+    assert str(status) in (tmp_path / "outbox" / "failed" / failed[1]).read_text()
+    assert len(ch.outbox) == 0
+    assert [r["reportName"].split(":")[0] for r in vtn.double.objects("reports")] == [
+        "ack", "status"]
+    assert _reports(vtn, ev["id"], "ack")
+
+
+def test_an_edit_within_the_same_modification_time_is_a_new_version(vtn, tmp_path):
+    """A VTN whose modificationDateTime does not tell two quick updates apart: the content
+    tells them apart."""
+    _, ev, ch, svc = _accepted(vtn, tmp_path, 4)
+    stored = vtn.double.store["events"][ev["id"]]
+    vtn.double.store["events"][ev["id"]] = {**stored, "intervals": [
+        {**iv, "payloads": [{"type": "IMPORT_CAPACITY_LIMIT", "values": [4.0]}]}
+        for iv in stored["intervals"]]}
+    assert ch.run_once(poll=True)
+    [m] = _pending(ch)
+    assert (m["power_kw"], m["revision"]) == (4.0, 2)  # the same stamp: revision 1 + 1
+    _cycle(ch, svc)
+    rid = uuid.uuid5(NAMESPACE, f"{vtn.url}|{ev['id']}|0")
+    assert svc.commitments[rid].request.power_kw == 4.0
+    assert ch.run_once(poll=True) and ch.receive() == []  # and only once
+    assert vtn.ven_violations() == []
+
+
+def test_events_for_other_vens_are_ignored_and_a_retargeted_one_is_revoked(
+        vtn, tmp_path, monkeypatch):
+    pid = vtn.program["id"]
+    group = vtn.bl.create_event({**limit_event(pid, W0, 4, 5.0), "targets": ["group-north"]})
+    ch = vtn.channel(tmp_path)
+    svc = make_service()
+    assert ch.run_once()
+    assert _pending(ch) == []  # not (yet) in group-north: the VTN does not show it
+    [ven] = vtn.double.objects("vens")
+    vtn.bl._do("PUT", f"/vens/{ven['id']}", json={  # BL puts the building in the group
+        "objectType": "BL_VEN_REQUEST", "clientID": VEN_ID, "venName": ven["venName"],
+        "targets": ["group-north"]})
+    assert ch.run_once(poll=True)
+    assert [m["request_id"] for m in _pending(ch)] == [
+        str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{group['id']}|0"))]
+    _cycle(ch, svc)
+    # a VTN that does not filter by targets: the VEN tells by itself
+    monkeypatch.setattr(vtn.double, "_visible", lambda *a: True)
+    other = vtn.bl.create_event({**limit_event(pid, W0 + 4 * Q, 4, 5.0),
+                                 "targets": ["another-building"]})
+    body = {k: v for k, v in group.items() if k in limit_event(pid, W0, 1, 0.0)}
+    vtn.bl.update_event(group["id"], {**body, "targets": ["group-south"]})
+    assert ch.run_once(poll=True)
+    got = _msgs(ch.receive())
+    assert [(m["type"], m["request_id"]) for m in got] == [
+        ("FlexRequestRevocation", str(uuid.uuid5(NAMESPACE, f"{vtn.url}|{group['id']}|0")))]
+    assert other["id"] not in ch.state["events"]  # not ours: looked at again every poll
+    assert ch.run_once(poll=True) and ch.receive() == []
+    assert vtn.ven_violations() == []
+
+
+def test_an_event_missing_from_one_listing_is_not_taken_for_deleted(vtn, tmp_path, monkeypatch):
+    """Pages shift when another event is deleted between two of them: an event absent from
+    the list but still there by id keeps its requests."""
+    _, ev, ch, svc = _accepted(vtn, tmp_path, 4)
+    search = vtn.double._search
+    monkeypatch.setattr(vtn.double, "_search", lambda coll, q, c: [
+        o for o in search(coll, q, c) if o["id"] != ev["id"]])
+    assert ch.run_once(poll=True)
+    assert _pending(ch) == [] and ch.state["events"][ev["id"]]["live"]
+    monkeypatch.undo()
+    vtn.bl.delete_event(ev["id"])  # really gone: revoked
+    assert ch.run_once(poll=True)
+    assert [m["type"] for m in _msgs(ch.receive())] == ["FlexRequestRevocation"]
+    assert vtn.ven_violations() == []
+
+
+def test_a_vtn_echoing_the_secret_or_the_token_does_not_put_them_in_errors():
+    secret, token = "Echoed-S3cret-0123456789", "Echoed-T0ken-0123456789"
+
+    def vtn(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/auth/server":
+            return httpx.Response(200, json={"tokenURL": "http://vtn/auth/token"})
+        if request.url.path == "/auth/token":
+            return httpx.Response(200, json={"access_token": token, "token_type": "Bearer",
+                                             "expires_in": 3600})
+        return httpx.Response(400, json={"title": "Bad Request", "detail":
+                                         f"token {token} / secret {secret} not liked"})
+
+    client = VtnClient("http://vtn", "ven-1", secret, transport=httpx.MockTransport(vtn))
+    with pytest.raises(VtnError) as err:
+        client.call("GET", "/events")
+    text = f"{err.value} {err.value!r}"
+    assert "not liked" in text and secret not in text and token not in text
+    client.close()

@@ -66,3 +66,23 @@ def test_a_notification_brings_the_event_in_and_the_subscription_is_kept_once(vt
     finally:
         ch.close(0)
     assert vtn.ven_violations() == []
+
+
+@pytest.mark.parametrize(("status", "again"), [(501, False), (403, False), (503, True)])
+def test_a_refused_or_failing_subscription_never_stops_polling(vtn, tmp_path, status, again):
+    port = free_port()
+    cb = CallbackSettings("127.0.0.1", port, f"http://127.0.0.1:{port}/openadr3/notify")
+    vtn.double.fail_on["POST /subscriptions"] = status
+    ev = vtn.bl.create_event(limit_event(vtn.program["id"], FLEX_T0 + timedelta(hours=2), 4,
+                                         5.0))
+    ch = vtn.channel(tmp_path, callback=cb, start=False)
+    try:
+        assert ch.run_once(), ch.status()
+        assert [i.meta["openadr3"]["event_id"] for i in ch.receive()] == [ev["id"]]
+        del vtn.double.fail_on["POST /subscriptions"]
+        assert ch.run_once(poll=True)
+        # refused for good: polling only; down for a while: subscribed at a later pass
+        assert len(vtn.double.objects("subscriptions")) == (1 if again else 0)
+    finally:
+        ch.close(0)
+    assert vtn.ven_violations() == []

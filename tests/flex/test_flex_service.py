@@ -246,3 +246,12 @@ def test_an_import_limit_is_verified_and_settled_on_the_grid_power():
 def test_a_negative_cap_is_malformed(svc):
     r = svc.handle(req(power=-1.0, kind="EXPORT_LIMIT"), T0)
     assert r.result == "REJECTED" and code(r) == "MALFORMED" and "cap" in r.reason
+
+
+def test_an_import_and_an_export_cap_may_share_a_window_a_target_may_not(svc):
+    imp = svc.handle(req(start_h=1.0, hours=2.0, power=3.0, kind="IMPORT_LIMIT"), T0)
+    exp = svc.handle(req(start_h=1.5, hours=2.0, power=1.0, kind="EXPORT_LIMIT"), T0)
+    assert imp.result == "ACCEPTED" and exp.result == "ACCEPTED"
+    again = svc.handle(req(start_h=2.0, hours=1.0, power=2.0, kind="IMPORT_LIMIT"), T0)
+    target = svc.handle(req(start_h=2.0, hours=1.0, power=1.0), T0)
+    assert code(again) == "OVERLAPS_ACTIVE_REQUEST" and code(target) == "OVERLAPS_ACTIVE_REQUEST"

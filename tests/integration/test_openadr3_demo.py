@@ -47,9 +47,11 @@ def run(tmp_path_factory):
         lines: list[str] = []
         doc = asyncio.run(root.run_demo(out, cycles=CYCLES, history_days=1,
                                         echo=lines.append, openadr3=oadr))
+        during = {"unauthorized": list(vtn.double.unauthorized),  # the BL idles meanwhile
+                  "tokens": len(vtn.double.issued) - 1}  # the BL's first one aside
         reports = vtn.bl.reports()
         yield {"out": out, "doc": doc, "reports": reports, "limit": limit, "bad": bad,
-               "w0": w0, "violations": vtn.ven_violations()}
+               "w0": w0, "violations": vtn.ven_violations(), **during}
     finally:
         vtn.bl.close()
         vtn.server.stop()
@@ -87,11 +89,20 @@ def test_the_delivery_is_reported_per_interval_as_reading(run):
     ivs = rep["resources"][0]["intervals"]
     assert [iv["id"] for iv in ivs] == [iv["id"] for iv in run["limit"]["intervals"]]
     assert {_v(iv, "DATA_QUALITY")[0] for iv in ivs} == {"OK"}
-    assert all(_v(iv, "READING")[0] <= LIMIT_KW + TOLERANCE_KW + 1e-6 for iv in ivs)
+    ts = pd.read_csv(run["out"] / "timeseries.csv", parse_dates=["start_utc"])
+    ts = ts.set_index("start_utc")
+    measured = ts["p_gtb_kw"] + ts["p_btg_kw"]  # the twin's grid power, import > 0, export < 0
+    for iv in ivs:
+        t = pd.Timestamp(iv["intervalPeriod"]["start"])
+        assert _v(iv, "READING")[0] == pytest.approx(float(measured.loc[t]), abs=0.01), t
     statuses = [_v(r["resources"][0]["intervals"][0], "X_FLEX_STATUS")[0]
                 for r in _of(run["reports"], run["limit"]["id"], "status")]
     assert statuses[:2] == ["SCHEDULED", "STARTED"] and statuses[-1] in (
         "SUCCEEDED", "PARTIALLY_SUCCEEDED")
+
+
+def test_short_tokens_are_renewed_before_the_vtn_refuses_them(run):
+    assert run["tokens"] >= 2 and run["unauthorized"] == []  # 30-s tokens, renewed
 
 
 def test_an_envelope_report_every_cycle_and_no_violation(run):

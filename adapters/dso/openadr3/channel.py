@@ -10,16 +10,19 @@ A worker thread does all the network work; the daemon's calls never wait on the 
 The worker, every ``poll_s`` (at once when a webhook notification arrives or a report waits):
 registers the VEN and its resource by name (idempotent: found first, created if missing), finds
 the program by name and, with ``callback`` configured, keeps one webhook subscription to its
-events (polling stays the safety net); then reads ``GET /events?programID=…`` (all pages) and
-maps every new event version (:mod:`.mapping`), then sends the outbox.
+events (polling stays the safety net); then reads the targets BL gave the VEN and its resource
+and ``GET /events?programID=…`` (all pages), maps every new event version (:mod:`.mapping`),
+and sends the outbox.
 
 Idempotency and restarts: the versions handed over, the request ids and revisions per event
 and the reports waiting are kept in ``state_dir`` (``ven-state.json``, ``outbox/``). A version
 is handed over once; one whose answer was not yet reported when the process stopped is handed
 over again after the restart (the FlexService answers a repeat with the stored answer). An
-older or equal version (a replay) is ignored; a run of intervals whose request did not change in
-a new version keeps its revision. An event that disappears from the VTN (deleted) or loses its
-request intervals (cancelled) revokes its requests that have not ended.
+older version (a replay) or the same one again (same modificationDateTime and content) is
+ignored; a run of intervals whose request did not change in a new version keeps its revision.
+An event that disappears from the VTN (deleted: gone from the list and ``GET /events/{id}``
+answers 404), loses its request intervals (cancelled) or no longer targets this VEN revokes its
+requests that have not ended.
 
 A malformed event (a bad payload, an interval off the grid, missing fields) is answered with a
 MALFORMED rejection report where its id can be read, logged once per event version, and never
@@ -194,15 +197,9 @@ class VenChannel:
         ctx = incoming.meta.get("openadr3")
         if ctx is None:
             return
-        target = None if ctx.get("deleted") else m.ReportTarget(
-            ctx["event_id"], _intervals(ctx["intervals"]), ctx.get("stamp", ""))
-        if target is not None:
-            if message.get("type") == "Error":
-                self._enqueue("ack", m.malformed_report(target, str(message.get("reason", "")),
-                                                        self.cfg.ven_name,
-                                                        self.cfg.resource_name), target.event_id)
-            else:
-                self._report_for(message, target)
+        if not ctx.get("deleted"):  # a deleted event takes no reports
+            self._report_for(message, m.ReportTarget(
+                ctx["event_id"], _intervals(ctx["intervals"]), ctx.get("stamp", "")))
         self._answer(ctx)
 
     def reject(self, incoming: Incoming, reason: str) -> None:
@@ -210,10 +207,9 @@ class VenChannel:
         if ctx is None:
             return
         if ctx["id"] not in self._answered and not ctx.get("deleted"):
-            target = m.ReportTarget(ctx["event_id"], _intervals(ctx["intervals"]),
-                                    ctx.get("stamp", ""))
-            self._enqueue("ack", m.malformed_report(target, reason, self.cfg.ven_name,
-                                                    self.cfg.resource_name), target.event_id)
+            self._enqueue("ack", m.reject_report(
+                ctx["event_id"], _intervals(ctx["intervals"]), ctx.get("stamp", ""), reason,
+                self.cfg.ven_name, self.cfg.resource_name), ctx["event_id"])
         self._answer(ctx)
 
     def _report_for(self, message: dict, target: m.ReportTarget) -> None:
@@ -238,8 +234,16 @@ class VenChannel:
             return m.ReportTarget(req["event"], _intervals(req["intervals"]), ev.get("stamp", ""))
 
     def _enqueue(self, kind: str, body: dict, event: str) -> None:
-        self.outbox.append({"kind": kind, "name": body.get("reportName"), "event": event,
-                            "body": body})
+        """Into the outbox; a report that cannot be kept (a full disk, a value JSON cannot
+        carry) is logged and counted, never raised into the cycle."""
+        try:
+            self.outbox.append({"kind": kind, "name": body.get("reportName"), "event": event,
+                                "body": body})
+        except (OSError, ValueError) as err:
+            self.sent["not_kept"] += 1
+            self._once(f"not-kept:{type(err).__name__}", logging.ERROR,
+                       "openadr3 %s report not kept in the outbox: %s", kind, err)
+            return
         self._wake.set()
 
     def _answer(self, ctx: dict) -> None:
@@ -350,7 +354,6 @@ class VenChannel:
                     raise
                 log.info("openadr3 VEN %r registered as %s", c.ven_name, ven.id)
             self.ids["ven"] = ven.id
-            self._names |= set(ven.targets or [])
         if self.ids["resource"] is None:
             found = [Resource.model_validate(r) for r in self._pages(
                 "/resources", deadline, venID=self.ids["ven"], resourceName=c.resource_name)]
@@ -374,6 +377,9 @@ class VenChannel:
             self._subscribe(deadline)
 
     def _subscribe(self, deadline: float) -> None:
+        """Keep one webhook subscription to the program's events. It never holds polling up:
+        a VTN that refuses it (4xx, 501) leaves the VEN polling only; one that is down or
+        slow is asked again at the next pass."""
         cb = self.cfg.callback
         body = {"clientName": self.cfg.ven_name, "programID": self.ids["program"],
                 "objectOperations": [{"objects": ["EVENT"],
@@ -391,7 +397,9 @@ class VenChannel:
                 self._call("PUT", f"/subscriptions/{mine.id}", deadline, body=body)
         except VtnError as err:
             if err.transient:
-                raise
+                self._once("subscribe-later", logging.WARNING, "openadr3 webhook subscription "
+                           "not made yet (%s): polling, and trying again", err)
+                return
             self._subscribed = False
             log.warning("openadr3 webhook subscription refused (%s): polling only", err)
             return
@@ -400,7 +408,26 @@ class VenChannel:
                  cb.url)
 
     # --- events --------------------------------------------------------------------------------
+    def _refresh_targets(self, deadline: float) -> None:
+        """The names an event may target this VEN by: the VEN's and its resource's names and
+        the targets BL gave either (read every poll: BL may change them at any time). One that
+        BL removed is registered again at the next pass."""
+        names = {self.cfg.ven_name, self.cfg.resource_name}
+        for key, model in (("ven", Ven), ("resource", Resource)):
+            try:
+                obj = model.model_validate(self._call("GET", f"/{key}s/{self.ids[key]}",
+                                                      deadline))
+            except VtnError as err:
+                if err.kind == "not_found":
+                    self.ids["resource"] = None
+                    if key == "ven":
+                        self.ids["ven"] = None
+                raise
+            names |= set(obj.targets or [])
+        self._names = names
+
     def _poll(self, deadline: float) -> None:
+        self._refresh_targets(deadline)
         raw = self._pages("/events", deadline, programID=self.ids["program"])
         self.polls += 1
         envelope, seen = None, set()
@@ -412,7 +439,8 @@ class VenChannel:
                 ev = Event.model_validate(doc)
             except ValidationError:
                 ev = None
-            if ev is not None and m.is_envelope_event(ev, self.cfg.envelope_event) and (
+            if ev is not None and m.is_envelope_event(
+                    ev, self.cfg.envelope_event, self.cfg.request_payload_types) and (
                     envelope is None or ev.createdDateTime > envelope.createdDateTime):
                 envelope = ev
         self.ids["envelope_event"] = envelope.id if envelope is not None else None
@@ -420,7 +448,7 @@ class VenChannel:
             self._once("no-envelope", logging.WARNING, "openadr3 program %r has no envelope "
                        "event (%s): envelope reports are not sent", self.cfg.program,
                        f"eventName {self.cfg.envelope_event!r}" if self.cfg.envelope_event
-                       else "reportDescriptors asking for BASELINE")
+                       else "reportDescriptors asking for BASELINE, no request payloads")
         for doc in raw:
             if envelope is not None and isinstance(doc, dict) and doc.get("id") == envelope.id:
                 continue
@@ -434,9 +462,21 @@ class VenChannel:
             gone = [eid for eid, ev in self.state["events"].items()
                     if eid not in seen and (not ev.get("deleted") or ev.get("redeliver"))]
         for eid in gone:
-            self._deleted(eid)
+            if not self._still_there(eid, deadline):
+                self._deleted(eid)
         self._polled = True
         self._save()
+
+    def _still_there(self, eid: str, deadline: float) -> bool:
+        """Whether an event missing from the list is on the VTN all the same (pages shift when
+        another event is deleted between two of them): ``GET /events/{id}``, 404 means gone."""
+        try:
+            self._call("GET", f"/events/{eid}", deadline)
+        except VtnError as err:
+            if err.kind == "not_found":
+                return False
+            raise
+        return True
 
     def _ingest(self, doc: Any) -> None:
         now = self.clock()
@@ -445,26 +485,30 @@ class VenChannel:
         except ValidationError as err:
             self._malformed_doc(doc, err)
             return
-        rev = m.event_revision(ev)
+        rev, digest = m.event_revision(ev), _content_digest(doc)
         stamp = doc["modificationDateTime"]  # as the VTN wrote it (echoed in the answers)
         with self._lock:
             prior = self.state["events"].get(ev.id)
-        if prior is not None and not prior.get("redeliver") and (
-                prior.get("version", 0) >= rev or prior.get("bad_stamp") == stamp):
+        if prior is not None and not prior.get("redeliver") and _known(prior, rev, digest):
             return  # a version handed over already, an older one (a replay), or a bad one
+        runs: list[m.Run] = []
         if ev.targets and not (set(ev.targets) & self._names):
             self._once(f"targets:{ev.id}", logging.INFO, "openadr3 event %s targets %s, not "
                        "this VEN: ignored", ev.id, ev.targets)
-            self._record(ev.id, rev, stamp, {}, [])
-            return
-        try:
-            runs = m.runs(ev, self._program_descriptors, self.cfg.request_payload_types)
-        except m.EventProblem as p:
-            self._reject_event(ev, stamp, p, prior)
-            return
+            if prior is None:  # not recorded: looked at again should BL add the VEN's target
+                return
+            reason = f"the DSO re-targeted event {ev.id} away from this VEN"
+        else:
+            try:
+                runs = m.runs(ev, self._program_descriptors, self.cfg.request_payload_types)
+            except m.EventProblem as p:
+                self._reject_event(ev, stamp, digest, p, prior)
+                return
+            reason = (f"the DSO cancelled event {ev.id} (no request intervals left)" if not runs
+                      else f"the DSO modified event {ev.id}: this part was removed")
         new: dict[str, dict] = {}
         for run in runs:
-            rid = str(m.request_id(self.url, ev.id, run.index if len(runs) > 1 else None))
+            rid = str(m.request_id(self.url, ev.id, run.key))
             with self._lock:
                 old = self.state["requests"].get(rid)
             if old is not None and old["content"] == run.content():
@@ -474,41 +518,38 @@ class VenChannel:
             new[rid] = {"event": ev.id, "content": run.content(), "revision": revision,
                         "intervals": [[s.interval_id, m.iso(s.start), m.iso(s.end)]
                                       for s in run.spans], "end": m.iso(run.end), "run": run}
+        if prior is None and runs and all(r.end <= now for r in runs):
+            self._record(ev.id, rev, stamp, digest, {}, [])  # history: nothing to do
+            return
         live_before = [] if prior is None else [
             r for r in dict.fromkeys([*prior.get("live", []), *(
                 prior.get("revoking", []) if prior.get("redeliver") else [])]) if r not in new]
-        if prior is None and runs and all(r.end <= now for r in runs):
-            self._record(ev.id, rev, stamp, {}, [])  # history: nothing to do
-            return
-        incomings = []
-        reason = (f"the DSO cancelled event {ev.id} (no request intervals left)" if not runs
-                  else f"the DSO modified event {ev.id}: this part was removed")
-        for rid in live_before:
-            inc = self._revocation(ev.id, rid, rev, stamp, reason, deleted=False)
-            if inc is not None:
-                incomings.append(inc)
+        incomings = [inc for rid in live_before if (inc := self._revocation(
+            ev.id, rid, rev, stamp, reason, deleted=False)) is not None]
         for rid, r in new.items():
             try:
                 msg = m.flex_request(r["run"], rid=uuid.UUID(rid), revision=r["revision"],
                                      site_id=self.site_id, sent_at=ev.modificationDateTime,
                                      sender=self.cfg.program)
             except ValueError as err:  # e.g. the message model refuses the window
-                self._reject_event(ev, stamp, m.EventProblem(str(err)[:500], [
+                self._reject_event(ev, stamp, digest, m.EventProblem(str(err)[:500], [
                     s.interval_id for s in r["run"].spans]), prior)
                 return
             incomings.append(self._incoming(ev.id, rid, rev, stamp, r["intervals"], msg,
                                             "request", deleted=False))
-        self._record(ev.id, rev, stamp, {k: {x: y for x, y in v.items() if x != "run"}
-                                          for k, v in new.items()}, incomings)
-        log.info("openadr3 event %s version %s: %d request(s), %d revocation(s)", ev.id,
-                 stamp, len(new), len(incomings) - len(new))
+        self._record(ev.id, rev, stamp, digest, {k: {x: y for x, y in v.items() if x != "run"}
+                                                  for k, v in new.items()}, incomings)
+        if incomings:
+            log.info("openadr3 event %s version %s: %d request(s), %d revocation(s)", ev.id,
+                     stamp, len(new), len(incomings) - len(new))
 
-    def _record(self, eid: str, rev: int, stamp: str, new: dict, incomings: list) -> None:
+    def _record(self, eid: str, rev: int, stamp: str, digest: str, new: dict, incomings: list
+                ) -> None:
         with self._lock:
             self.state["requests"].update(new)
             revoking = [i.meta["openadr3"]["request_id"] for i in incomings
                         if i.meta["openadr3"]["kind"] == "revocation"]
-            self.state["events"][eid] = {"version": rev, "stamp": stamp,
+            self.state["events"][eid] = {"version": rev, "stamp": stamp, "digest": digest,
                                          "answered": not incomings, "pending": len(incomings),
                                          "live": list(new), "revoking": revoking}
             self._inbox.extend(incomings)
@@ -547,29 +588,17 @@ class VenChannel:
             self._inbox.extend(incs)
         log.info("openadr3 event %s deleted: %d request(s) revoked", eid, len(incs))
 
-    def _reject_event(self, ev: Event, stamp: str, p: m.EventProblem, prior: dict | None
-                      ) -> None:
-        self._once(f"bad:{ev.id}:{stamp}", logging.WARNING,
-                   "openadr3 event %s version %s is not a usable request: %s", ev.id, stamp,
-                   p.reason)
+    def _reject_event(self, ev: Event, stamp: str, digest: str, p: m.EventProblem,
+                      prior: dict | None) -> None:
         ids = set(p.interval_ids)
         try:
-            spans = [s for s in m.spans(ev, self._program_descriptors,
-                                        self.cfg.request_payload_types) if s.interval_id in ids]
+            where: list = [(s.interval_id, s.start, s.end) for s in m.spans(
+                ev, self._program_descriptors, self.cfg.request_payload_types)
+                if s.interval_id in ids]
         except m.EventProblem:
-            spans = []
-        if spans:
-            body = m.malformed_report(m.ReportTarget(ev.id, tuple(
-                (s.interval_id, s.start, s.end) for s in spans), stamp), p.reason,
-                self.cfg.ven_name, self.cfg.resource_name)
-        else:
-            body = m.reject_ids_report(ev.id, p.interval_ids, stamp, p.reason, self.cfg.ven_name,
-                                       self.cfg.resource_name)
-        self._enqueue("ack", body, ev.id)
-        with self._lock:
-            keep = dict(prior or {"version": 0, "answered": True, "live": []})
-            keep.update(bad_stamp=stamp, redeliver=False)
-            self.state["events"][ev.id] = keep
+            where = []
+        self._bad_version(ev.id, stamp, digest, p.reason, where or list(p.interval_ids), prior,
+                          "is not a usable request")
 
     def _malformed_doc(self, doc: Any, err: ValidationError) -> None:
         eid = doc.get("id") if isinstance(doc, dict) else None
@@ -580,20 +609,28 @@ class VenChannel:
             self._once(f"doc:{_digest(doc)}", logging.WARNING,
                        "openadr3 event without a usable id ignored: %s", reason)
             return
-        stamp = str(doc.get("modificationDateTime", ""))[:64]
+        digest = _content_digest(doc)
         with self._lock:
             prior = self.state["events"].get(eid)
-        if prior is not None and prior.get("bad_stamp") == stamp:
+        if prior is not None and prior.get("bad") == digest:
             return
-        self._once(f"bad:{eid}:{stamp}", logging.WARNING,
-                   "openadr3 event %s version %s is malformed: %s", eid, stamp, reason)
         ids = [iv["id"] for iv in doc.get("intervals") or [] if isinstance(iv, dict)
                and isinstance(iv.get("id"), int) and not isinstance(iv.get("id"), bool)]
-        self._enqueue("ack", m.reject_ids_report(eid, ids, stamp, f"malformed event: {reason}",
-                                                 self.cfg.ven_name, self.cfg.resource_name), eid)
+        self._bad_version(eid, str(doc.get("modificationDateTime", ""))[:64], digest,
+                          f"malformed event: {reason}", ids, prior, "is malformed")
+
+    def _bad_version(self, eid: str, stamp: str, digest: str, reason: str, intervals: list,
+                     prior: dict | None, what: str) -> None:
+        """A version that is no request: logged once, answered with a MALFORMED rejection on
+        ``intervals``, remembered (``bad``) so that it is neither handed over nor answered again;
+        what an earlier version brought stays as it was."""
+        self._once(f"bad:{eid}:{digest}", logging.WARNING, "openadr3 event %s version %s %s: %s",
+                   eid, stamp, what, reason)
+        self._enqueue("ack", m.reject_report(eid, intervals, stamp, reason, self.cfg.ven_name,
+                                             self.cfg.resource_name), eid)
         with self._lock:
             keep = dict(prior or {"version": 0, "answered": True, "live": []})
-            keep.update(bad_stamp=stamp, redeliver=False)
+            keep.update(bad=digest, redeliver=False)
             self.state["events"][eid] = keep
 
     # --- reports -------------------------------------------------------------------------------
@@ -642,6 +679,8 @@ class VenChannel:
         owner, path = self, urlparse(cb.url).path or "/"
 
         class Handler(BaseHTTPRequestHandler):
+            timeout = 10  # a client that stalls loses its connection, not a thread for good
+
             def log_message(self, *args):  # no access log (the token is in a header only)
                 pass
 
@@ -649,9 +688,12 @@ class VenChannel:
                 auth = self.headers.get("Authorization", "")
                 good = hmac.compare_digest(auth.encode(),
                                            f"Bearer {owner._callback_token}".encode())
-                size = int(self.headers.get("Content-Length") or 0)
-                if urlparse(self.path).path != path or not good or size > 1_000_000:
-                    self.send_response(401 if not good else 404)
+                length = self.headers.get("Content-Length") or "0"
+                size = int(length) if length.isdigit() else -1
+                status = (401 if not good else 404 if urlparse(self.path).path != path
+                          else 400 if size < 0 else 413 if size > 1_000_000 else 0)
+                if status:
+                    self.send_response(status)
                     self.end_headers()
                     return
                 try:
@@ -695,6 +737,23 @@ class VenChannel:
 
 def _intervals(rows) -> tuple[tuple[int, datetime, datetime], ...]:
     return tuple((int(i), m.parse_time(s), m.parse_time(e)) for i, s, e in rows)
+
+
+def _known(prior: dict, rev: int, digest: str) -> bool:
+    """Whether an event version was seen: the same content as the version handed over or the
+    bad one, or an older revision (a replay). The same revision with other content is new (a
+    VTN whose modificationDateTime does not resolve two quick updates)."""
+    if digest in (prior.get("digest"), prior.get("bad")):
+        return True
+    return rev < prior.get("version", 0)
+
+
+def _content_digest(doc: Any) -> str:
+    """An event version: its modificationDateTime and what of it the mapping reads (not, e.g.,
+    a status field a VTN might compute on every read)."""
+    keep = ("modificationDateTime", "modificationNumber", "programID", "targets",
+            "payloadDescriptors", "intervalPeriod", "intervals")
+    return _digest({k: doc.get(k) for k in keep} if isinstance(doc, dict) else doc)
 
 
 def _digest(doc: Any) -> str:

@@ -2,14 +2,19 @@
 
 The token URL comes from ``GET /auth/server``; a token is fetched with the client credentials
 (``POST`` form, ``grant_type=client_credentials``) and fetched again before it expires (at 80 %
-of ``expires_in``, at most 60 s before its end) or when the VTN answers 401 (once per call).
-Every body is checked against the specification's request schema before it is sent (a body
-that fails is a bug here: :class:`VtnError` ``invalid_body``, nothing sent). A call tries
-``1 + retries`` times on a connection error, a time-out, 429 or 5xx, with a short back-off,
-never past its ``deadline`` (``time.monotonic()``); other answers are not retried.
+of ``expires_in``, or earlier to keep 60 s in hand, but never before half of it: see
+:func:`renew_after_s`; 3600 s when the answer has no ``expires_in``) or when the VTN answers
+401 (once per call).
+Every body is checked against the specification's request schema before it is sent, strictly
+(no property the schema does not declare; a body that fails is a bug here: :class:`VtnError`
+``invalid_body``, nothing sent). A call tries ``1 + retries`` times on a connection error, a
+time-out, 408, 425, 429 or 5xx, with a short back-off, no attempt begun past its ``deadline``
+(``time.monotonic()``); other answers are not retried. The time-out is httpx's, per phase
+(connect, each read): a VTN that trickles bytes can stretch one attempt beyond it.
 
 Nothing here logs or returns a token or the secret: errors carry the method, the path, the
-status and the VTN's problem title/detail (cut). Touches only the network (the VTN).
+status and the VTN's problem title/detail (cut, with the secret and the token blanked should a
+VTN echo them). Touches only the network (the VTN).
 """
 
 from __future__ import annotations
@@ -43,8 +48,20 @@ class VtnError(Exception):
 
     @property
     def transient(self) -> bool:
-        """Worth trying again later (the VTN or the network may recover)."""
-        return self.kind in ("unreachable", "timeout", "http", "deadline", "unauthorized")
+        """Worth trying again later (the VTN or the network may recover): no answer, 401 (a
+        token), 408, 425, 429 and 5xx but 501; any other refusal (400, 403, 404, 409, 413,
+        422, …) is for good."""
+        if self.kind == "http":
+            return self.status is None or self.status in RETRY_STATUS or (
+                self.status >= 500 and self.status != 501)
+        return self.kind in ("unreachable", "timeout", "deadline", "unauthorized")
+
+
+def renew_after_s(life_s: float) -> float:
+    """When a token that lives ``life_s`` seconds is renewed: at 80 % of its life, earlier to
+    keep 60 s in hand, never before half of it (a 1-h token after 48 min, a 2-min one after
+    1 min, a 30-s one after 15 s)."""
+    return life_s - min(max(0.2 * life_s, 60.0), 0.5 * life_s)
 
 
 def _kind(status: int) -> str:
@@ -59,9 +76,8 @@ def _detail(r: httpx.Response) -> str:
         return ""
     if not isinstance(body, dict):
         return ""
-    text = " ".join(str(body.get(k, "")) for k in ("title", "detail", "error",
+    return " ".join(str(body.get(k, "")) for k in ("title", "detail", "error",
                                                     "error_description") if body.get(k))
-    return text[:300]
 
 
 class VtnClient:
@@ -114,7 +130,7 @@ class VtnClient:
                            "malformed")
         life = float(tok.expires_in) if tok.expires_in else 3600.0
         self._token = tok.access_token
-        self._refresh_at = self.monotonic() + max(0.0, min(0.8 * life, life - 60.0, life - 1))
+        self._refresh_at = self.monotonic() + renew_after_s(life)
         self.tokens_fetched += 1
         log.debug("openadr3 token fetched for client %s (valid %.0f s)", self.client_id, life)
         return self._token
@@ -125,6 +141,12 @@ class VtnClient:
                 self._token = None
                 return self._fetch_token(deadline)
             return self._token
+
+    def _scrub(self, text: str) -> str:
+        for s in (self._secret, self._token):
+            if s:
+                text = text.replace(s, "***")
+        return text
 
     # --- calls -----------------------------------------------------------------------------------
     def call(self, method: str, path: str, *, params: dict | None = None,
@@ -139,7 +161,7 @@ class VtnClient:
                           "unchecked", err)
                 self.validate, found = False, None
             if found is not None and found[0].body:
-                errors = spec().errors(found[0].body, body)
+                errors = spec().errors(found[0].body, body, strict=True)
                 if errors:
                     raise VtnError(f"{method} {path}: our body is not a valid "
                                    f"{found[0].body}: {'; '.join(errors)[:500]}", "invalid_body")
@@ -183,7 +205,7 @@ class VtnClient:
                     except ValueError:
                         raise VtnError(f"{what}: {r.status_code} answer is not JSON",
                                        "malformed", r.status_code, sent=True) from None
-                exc = VtnError(f"{what}: {r.status_code} {_detail(r)}".strip(),
+                exc = VtnError(f"{what}: {r.status_code} {self._scrub(_detail(r))[:300]}".strip(),
                                _kind(r.status_code), r.status_code, sent=True)
                 if r.status_code not in RETRY_STATUS:
                     raise exc

@@ -26,11 +26,10 @@ from prosumer_daemon.flex.messages import FlexRequest, FlexRequestRevocation, cu
 from .models import Event
 
 QUARTER = timedelta(minutes=15)
-#: request ids are uuid5(NAMESPACE, "<vtn url>|<event id>[|<run>]")
+#: request ids are uuid5(NAMESPACE, "<vtn url>|<event id>|<id of the run's first interval>")
 NAMESPACE = uuid.UUID("6f1c8a2e-3b1d-5c7e-9a41-0e2d5b7c9f13")
 DEFAULT_PAYLOAD_TYPES: Mapping[str, str] = {"IMPORT_CAPACITY_LIMIT": "IMPORT_LIMIT",
                                             "EXPORT_CAPACITY_LIMIT": "EXPORT_LIMIT"}
-KINDS = ("POWER", "IMPORT_LIMIT", "EXPORT_LIMIT")
 UNITS_TO_KW = {"KW": 1.0, "W": 0.001, "MW": 1000.0}
 MAX_INTERVALS = 2000
 _NOW_YEAR = 1  # an intervalPeriod start of 0001-01-01 means "now" (User Guide)
@@ -125,13 +124,17 @@ class Span:
 
 @dataclass(frozen=True)
 class Run:
-    """Contiguous intervals with the same request: one FlexRequest."""
+    """Contiguous intervals with the same request: one FlexRequest, named by the id of its
+    first interval (a modification that splits or extends a run keeps the run's identity)."""
 
-    index: int
     kind: str
     payload_type: str
     power_kw: float
     spans: tuple[Span, ...]
+
+    @property
+    def key(self) -> int:
+        return self.spans[0].interval_id
 
     @property
     def start(self) -> datetime:
@@ -161,12 +164,15 @@ def request_types(event: Event, payload_types: Mapping[str, str]) -> set[str]:
             if p.type in payload_types}
 
 
-def is_envelope_event(event: Event, name: str | None = None) -> bool:
-    """The program's envelope event: named ``name`` when given, else the one whose
-    reportDescriptors ask for BASELINE."""
+def is_envelope_event(event: Event, name: str | None, payload_types: Mapping[str, str]
+                      ) -> bool:
+    """The program's envelope event: named ``name`` when given, else one whose
+    reportDescriptors ask for BASELINE and that carries no request (a capacity-limit event
+    asking for a baseline report stays a request)."""
     if name is not None:
         return event.eventName == name
-    return any(d.payloadType == "BASELINE" for d in event.reportDescriptors or [])
+    return any(d.payloadType == "BASELINE" for d in event.reportDescriptors or []) and \
+        not request_types(event, payload_types)
 
 
 def event_revision(event: Event) -> int:
@@ -179,20 +185,28 @@ def event_revision(event: Event) -> int:
     return 1 + max(0, int(ms))
 
 
-def request_id(vtn_url: str, event_id: str, run: int | None = None) -> uuid.UUID:
-    key = f"{vtn_url.rstrip('/')}|{event_id}" + ("" if run is None else f"|{run}")
-    return uuid.uuid5(NAMESPACE, key)
+def request_id(vtn_url: str, event_id: str, run_key: int) -> uuid.UUID:
+    """The request id of the run whose first interval has id ``run_key``."""
+    return uuid.uuid5(NAMESPACE, f"{vtn_url.rstrip('/')}|{event_id}|{run_key}")
 
 
 def spans(event: Event, program_descriptors: Sequence[Mapping] | None,
           payload_types: Mapping[str, str]) -> list[Span]:
     """The event's intervals in time order with their request payload; EventProblem when an
-    interval has no start, is off the 15-min grid, overlaps another, or its payload cannot be
-    read as one number in known units."""
+    interval has no start, is off the 15-min grid, overlaps another, repeats an id, or its
+    payload cannot be read as one number in known units.
+
+    Times as the specification has them: an interval's own ``intervalPeriod`` (start and/or
+    duration) overrides the event's; the event's start applies to the first interval and every
+    interval without its own start begins where the one before it (in the list) ends; the
+    event's duration applies to every interval without its own."""
     ivs = event.intervals or []
     ids = [iv.id for iv in ivs]
     if len(ivs) > MAX_INTERVALS:
         raise EventProblem(f"{len(ivs)} intervals; at most {MAX_INTERVALS}", ids)
+    if len(set(ids)) != len(ids):
+        raise EventProblem("interval ids repeat; each interval needs its own id (the answers "
+                           "name the intervals by id)", ids)
     base = event.intervalPeriod
     out, prev_end = [], None
     kinds = request_types(event, payload_types)
@@ -260,8 +274,8 @@ def runs(event: Event, program_descriptors: Sequence[Mapping] | None,
             out[-1].append(s)
         else:
             out.append([s])
-    return [Run(k, payload_types[g[0].payload_type], g[0].payload_type, g[0].value_kw,
-                tuple(g)) for k, g in enumerate(out)]
+    return [Run(payload_types[g[0].payload_type], g[0].payload_type, g[0].value_kw, tuple(g))
+            for g in out]
 
 
 # --- messages to the building -------------------------------------------------------------------
@@ -345,29 +359,18 @@ def ack_report(resp: Mapping[str, Any], target: ReportTarget, client: str, resou
                    _ANSWER_DESCRIPTORS)
 
 
-def malformed_report(target: ReportTarget, reason: str, client: str, resource: str) -> dict:
-    """An event that is no usable request, answered REJECTED/MALFORMED on its intervals (one
-    interval id 0 without times when none could be read)."""
-    payloads = [{"type": ACK, "values": ["REJECTED"]},
-                {"type": REASON_CODE, "values": ["MALFORMED"]},
-                {"type": REASON, "values": [cut_reason(reason)]}]
-    if target.version:
-        payloads.append({"type": EVENT_VERSION, "values": [target.version]})
-    ivs = ([_interval(i, s, e, payloads) for i, s, e in target.intervals] if target.intervals
-           else [{"id": 0, "payloads": payloads}])
-    return _report(f"reject:{target.event_id}:{target.version or '-'}", target.event_id, client,
-                   resource, ivs, _ANSWER_DESCRIPTORS)
-
-
-def reject_ids_report(event_id: str, interval_ids: Sequence[int], version: str, reason: str,
-                      client: str, resource: str) -> dict:
-    """As :func:`malformed_report` for intervals known only by id (their times unreadable)."""
+def reject_report(event_id: str, intervals: Sequence[tuple[int, datetime, datetime] | int],
+                  version: str, reason: str, client: str, resource: str) -> dict:
+    """An event that is no usable request, answered REJECTED/MALFORMED on its intervals:
+    ``(id, start, end)`` where their times could be read, else ids only (one interval id 0
+    when not even ids could be read)."""
     payloads = [{"type": ACK, "values": ["REJECTED"]},
                 {"type": REASON_CODE, "values": ["MALFORMED"]},
                 {"type": REASON, "values": [cut_reason(reason)]}]
     if version:
         payloads.append({"type": EVENT_VERSION, "values": [version]})
-    ivs = [{"id": int(i), "payloads": payloads} for i in interval_ids] or [
+    ivs = [_interval(*iv, payloads) if isinstance(iv, tuple) else
+           {"id": int(iv), "payloads": payloads} for iv in intervals] or [
         {"id": 0, "payloads": payloads}]
     return _report(f"reject:{event_id}:{version or '-'}", event_id, client, resource, ivs,
                    _ANSWER_DESCRIPTORS)
@@ -395,15 +398,12 @@ def delivery_report(rep: Mapping[str, Any], target: ReportTarget, client: str, r
     event interval is covered."""
     rows = [(parse_time(x["start"]) if isinstance(x["start"], str) else x["start"], x)
             for x in rep.get("intervals", [])]
-    step = rep.get("resolution", "PT15M")
-    step = parse_duration(step) if isinstance(step, str) else step
     out = []
     for iid, s, e in target.intervals:
-        inside = [x for t, x in rows if s <= t < e]
+        inside = [x for t, x in rows if s <= t < e]  # the report's rows: one resolution each
         if not inside:
             continue
-        mean = sum(float(x["measured_kw"]) * step.total_seconds() for x in inside) / (
-            len(inside) * step.total_seconds())
+        mean = sum(float(x["measured_kw"]) for x in inside) / len(inside)
         q = {x.get("quality", "DIRECT_READ") for x in inside}
         quality = ("OK" if q == {"DIRECT_READ"} else "MISSING" if q == {"MISSING"}
                    else "ESTIMATED")

@@ -74,13 +74,7 @@ class Resource(_Obj):
     id: ObjectId
     resourceName: str
     venID: ObjectId | None = None
-
-
-class Report(_Obj):
-    id: ObjectId
-    eventID: ObjectId
-    clientName: str
-    reportName: str | None = None
+    targets: list[str] | None = None
 
 
 class Subscription(_Obj):

@@ -49,7 +49,7 @@ class Outbox:
 
     def append(self, entry: dict) -> int:
         """Keep ``entry`` (JSON data) on disk; returns its sequence number."""
-        data = json.dumps(entry, allow_nan=False, separators=(",", ":")).encode()
+        data = _encode(entry)
         with self._lock:
             seq = self._next
             self._next += 1
@@ -75,7 +75,7 @@ class Outbox:
     def update(self, seq: int, entry: dict) -> None:
         with self._lock:
             if seq in self._entries:
-                atomic_write(self._path(seq), json.dumps(entry, separators=(",", ":")).encode())
+                atomic_write(self._path(seq), _encode(entry))
                 self._entries[seq] = entry
 
     def done(self, seq: int) -> None:
@@ -97,3 +97,7 @@ class Outbox:
             atomic_write(dest.with_name(dest.name + ".reason.txt"), (reason + "\n").encode())
         except OSError as err:
             log.warning("openadr3 outbox: cannot set %s aside: %s", path.name, err)
+
+
+def _encode(entry: dict) -> bytes:
+    return json.dumps(entry, allow_nan=False, separators=(",", ":")).encode()

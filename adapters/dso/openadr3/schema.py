@@ -3,9 +3,11 @@
 Loaded once per process: ``openadr3.yaml``'s ``components.schemas`` converted from OpenAPI 3.0
 to JSON Schema 2020-12 (``nullable`` → a ``null`` type, boolean ``exclusiveMaximum`` → numeric,
 ``discriminator``/``example`` dropped), its operations (path template and method → request body
-schema, query parameters, the OAuth2 scopes the operation requires) and the enumerations' payload
-definitions (``enumerations/*.yaml``: what ``values`` a standard payload type carries). Formats
-``date-time`` (RFC 3339, offset required) and ``uri`` are checked.
+schema and media type, query parameters, the OAuth2 scopes the operation requires) and the
+enumerations' payload definitions (``enumerations/*.yaml``: what ``values`` a standard payload
+type carries). Formats ``date-time`` (RFC 3339, offset required) and ``uri`` are checked.
+``errors(…, strict=True)`` also refuses properties a schema does not declare (the specification
+allows them; a server may drop them silently — for the bodies the VEN sends, a typo).
 
 Used by the VTN test double (every request it gets) and by the VEN client (every body it sends,
 before it is sent). Touches only the files in ``spec/``.
@@ -36,6 +38,20 @@ def _spec_yaml(path: Path) -> Any:
     """A specification file as plain YAML 1.1 (the shared loader's parser, the plain SafeLoader:
     the spec is third-party text, not an operator's configuration)."""
     return compose_and_load(path.read_text(encoding="utf-8"), yaml.SafeLoader)[1]
+
+
+def closed(node: Any) -> Any:
+    """``node`` with ``additionalProperties: false`` on every object schema that lists its
+    properties and composes nothing (for request bodies: no ``allOf`` among them)."""
+    if isinstance(node, list):
+        return [closed(x) for x in node]
+    if not isinstance(node, dict):
+        return node
+    out = {k: closed(v) for k, v in node.items()}
+    if "properties" in out and "additionalProperties" not in out and not (
+            {"allOf", "anyOf", "oneOf"} & out.keys()):
+        out["additionalProperties"] = False
+    return out
 
 
 def convert(node: Any) -> Any:
@@ -123,7 +139,8 @@ class Spec:
     def __init__(self, root: Path = SPEC_DIR):
         doc = _spec_yaml(root / "openadr3.yaml")
         self.defs: dict[str, Any] = convert(doc["components"]["schemas"])
-        self._validators: dict[str, Draft202012Validator] = {}
+        self._closed_defs = closed(self.defs)
+        self._validators: dict[tuple[str, bool], Draft202012Validator] = {}
         self.operations: list[Operation] = []
         for template, item in doc["paths"].items():
             shared = item.get("parameters", [])
@@ -150,27 +167,26 @@ class Spec:
         for kind, name in (("event", "event-interval-payloads"), ("report", "report-payloads")):
             e = _spec_yaml(root / "enumerations" / f"{name}.schema.yaml")
             self.payloads[kind] = {k: convert(v) for k, v in e["definitions"].items()}
-        self.units = tuple(_spec_yaml(
-            root / "enumerations/units.schema.yaml")["enum"])
-        self.reading_types = tuple(_spec_yaml(
-            root / "enumerations/reading-types.schema.yaml")["enum"])
 
     # --- validation -------------------------------------------------------------------------------
-    def validator(self, name: str) -> Draft202012Validator:
-        """The validator of component schema ``name`` (e.g. ``reportRequest``)."""
-        v = self._validators.get(name)
+    def validator(self, name: str, strict: bool = False) -> Draft202012Validator:
+        """The validator of component schema ``name`` (e.g. ``reportRequest``); ``strict``:
+        undeclared properties refused (only for schemas that compose nothing, like the request
+        bodies)."""
+        v = self._validators.get((name, strict))
         if v is None:
             if name not in self.defs:
                 raise KeyError(f"no schema {name!r} in the specification")
-            v = Draft202012Validator({"$ref": f"#/$defs/{name}", "$defs": self.defs},
+            defs = self._closed_defs if strict else self.defs
+            v = Draft202012Validator({"$ref": f"#/$defs/{name}", "$defs": defs},
                                      format_checker=_formats)
-            self._validators[name] = v
+            self._validators[(name, strict)] = v
         return v
 
-    def errors(self, name: str, doc: Any) -> list[str]:
+    def errors(self, name: str, doc: Any, *, strict: bool = False) -> list[str]:
         """Every violation of schema ``name`` by ``doc``, as ``<json path>: <message>``."""
-        return [f"{_where(e.absolute_path)}: {e.message}"
-                for e in sorted(self.validator(name).iter_errors(doc), key=lambda e: e.path)]
+        return [f"{_where(e.absolute_path)}: {e.message}" for e in sorted(
+            self.validator(name, strict).iter_errors(doc), key=lambda e: e.path)]
 
     def value_errors(self, schema: dict, value: Any, where: str) -> list[str]:
         v = Draft202012Validator({**schema, "$defs": self.defs}, format_checker=_formats)

@@ -6,19 +6,26 @@ specification defines them), ``/vens``, ``/resources`` and ``/subscriptions`` fr
 posts webhook notifications to subscribers when events are created, updated or deleted.
 
 Every request is checked against the copied specification (:mod:`.schema`): the operation must
-exist, its query parameters and path parameters must validate, its body must validate against
-the operation's request schema (plus the enumerations' payload definitions for standard payload
-types), and the bearer token must carry the scope the operation requires (``security`` of the
-operation; BL's ``read_all`` covers every ``read_*``). A VEN client (role ``VEN``) sees only its
-own VENs, resources, reports and subscriptions and only events without targets or with one of
-its names among them; only BL (role ``BL``, the DSO's business logic) writes programs and events;
-only VENs write reports. A violation is answered 400/401/403 with a ``problem`` body and
-recorded in :attr:`VtnDouble.violations` (tests assert it stays empty for the VEN); a call
-without a valid token is answered 401 and noted in :attr:`VtnDouble.unauthorized`.
+exist, its query parameters and path parameters must validate, a body must come with the
+operation's media type (415 otherwise) and validate against the operation's request schema
+(plus the enumerations' payload definitions for standard payload types), and the bearer token
+must carry the scope the operation requires (``security`` of the operation; BL's ``read_all``
+covers every ``read_*``). Stricter than the specification, as a test double should be: a body
+property the schema does not declare is refused (a real VTN may drop it silently; from the VEN
+it is a typo). A VEN client (role ``VEN``) sees only its own VENs, resources, reports and
+subscriptions and only events without targets or with one of its names or the targets BL gave
+its VENs and resources among them; it registers with ``VEN_VEN_REQUEST`` /
+``VEN_RESOURCE_REQUEST`` only (BL with the ``BL_…`` forms), reports only on events it can see;
+only BL (role ``BL``, the DSO's business logic) writes programs and events; only VENs write
+reports. A violation is answered 400/403/404/415 with a ``problem`` body and recorded in
+:attr:`VtnDouble.violations` (tests assert it stays empty for the VEN); a call without a valid
+token is answered 401 and noted in :attr:`VtnDouble.unauthorized`.
 
 Faults for tests: ``down`` (every call 503), ``hold`` (every call waits until released: a VTN
-that does not answer), ``fail_next`` (the next calls get these statuses), ``token_ttl_s`` and
-``expire_tokens()``; :class:`RunningVtn` also stops and restarts the server (connection refused).
+that does not answer), ``fail_next`` (the next calls get these statuses), ``fail_on``
+(``{"POST /subscriptions": 501}``: that operation, by template, always gets the status),
+``token_ttl_s`` and ``expire_tokens()``; :class:`RunningVtn` also stops and restarts the
+server (connection refused).
 
 Run as a process (the demo's VTN)::
 
@@ -115,6 +122,7 @@ class VtnDouble:
         self.calls: list[tuple[str, str, int, str]] = []  # (method, path, status, client)
         self.down = False
         self.fail_next: list[int] = []
+        self.fail_on: dict[str, int] = {}  # "METHOD /template" → status
         self.gate = threading.Event()
         self.gate.set()
         self.notifications: list[tuple[str, dict]] = []  # (callbackUrl, notification) sent
@@ -135,9 +143,6 @@ class VtnDouble:
     def objects(self, collection: str) -> list[dict]:
         with self.lock:
             return [json.loads(json.dumps(o)) for o in self.store[collection].values()]
-
-    def vens_violations(self, client_id: str) -> list[str]:
-        return [v for v in self.violations if f"client {client_id}:" in v]
 
     # --- HTTP ------------------------------------------------------------------------------------
     def handle(self, method: str, path: str, query: dict[str, list[str]], headers: dict[str, str],
@@ -175,6 +180,9 @@ class VtnDouble:
             return self._refuse("-", method, path, 404, "Not Found",
                                 "no such operation in OpenADR 3.1.0"), "-"
         op, params = found
+        injected = self.fail_on.get(f"{op.method} {op.template}")
+        if injected:
+            return problem(injected, "Injected failure", "test double"), "-"
         if op.template == "/auth/server":
             return Reply(200, {"tokenURL": f"{self.base_url}/auth/token"}), "-"
         if op.template == "/auth/token":
@@ -196,14 +204,21 @@ class VtnDouble:
             errors += spec().value_errors(schema, value, f"path {name}")
         doc = None
         if op.body is not None and (body or op.body_required):
+            ctype = headers.get("content-type", "")
+            if body and not ctype.startswith(op.body_type):
+                return self._refuse(who, method, path, 415, "Unsupported Media Type",
+                                    f"content type {ctype!r}; {op.template} takes "
+                                    f"{op.body_type}"), who
             try:
                 doc = json.loads(body or b"null")
             except ValueError as err:
                 errors.append(f"body: not JSON ({err})")
             else:
-                errors += spec().errors(op.body, doc)
+                errors += spec().errors(op.body, doc, strict=True)
                 if not errors:
                     errors += self._payload_errors(op, doc)
+                if not errors and _collection(op) in ("vens", "resources"):
+                    errors += _registration_errors(client, doc)
         if errors:
             return self._refuse(who, method, path, 400, "Bad Request", "; ".join(errors)), who
         return self._operate(op, params, query, doc, client), who
@@ -283,15 +298,18 @@ class VtnDouble:
             targets = obj.get("targets") or []
             if not targets:
                 return True
-            names = {v["venName"] for v in self.store["vens"].values()
-                     if v.get("clientID") == client.client_id}
-            names |= {r["resourceName"] for r in self.store["resources"].values()
-                      if r.get("clientID") == client.client_id}
+            names = set()
+            for v in self.store["vens"].values():
+                if v.get("clientID") == client.client_id:
+                    names |= {v["venName"], *(v.get("targets") or [])}
+            for r in self.store["resources"].values():
+                if r.get("clientID") == client.client_id:
+                    names |= {r["resourceName"], *(r.get("targets") or [])}
             return bool(names & set(targets))
         return True
 
     def _operate(self, op: Operation, params, query, doc, client) -> Reply:
-        coll = op.template.strip("/").split("/")[0]
+        coll = _collection(op)
         if coll == "notifiers":
             return Reply(200, {"WEBHOOK": True})
         if coll not in _COLLECTIONS:
@@ -335,11 +353,8 @@ class VtnDouble:
         doc = dict(doc)
         if coll == "vens" or coll == "resources":
             doc.pop("objectType", None)  # VEN_VEN_REQUEST etc.: the stored object is a VEN
-        if coll in _OWNED:
-            if client.role == "BL" and coll == "reports":
-                return problem(403, "Forbidden", "only VENs write reports")
-            if client.role == "VEN" or "clientID" not in doc:
-                doc["clientID"] = client.client_id
+        if coll in _OWNED and (client.role == "VEN" or "clientID" not in doc):
+            doc["clientID"] = client.client_id
         conflict = self._conflict(coll, doc, old, client)
         if conflict:
             return problem(409, "Conflict", conflict)
@@ -362,8 +377,10 @@ class VtnDouble:
             return f"programName {doc['programName']!r} exists"
         if coll == "events" and doc["programID"] not in self.store["programs"]:
             return f"program {doc['programID']} does not exist"
-        if coll == "reports" and doc["eventID"] not in self.store["events"]:
-            return f"event {doc['eventID']} does not exist"
+        if coll == "reports":
+            ev = self.store["events"].get(doc["eventID"])
+            if ev is None or not self._visible(client, "events", ev):
+                return f"event {doc['eventID']} does not exist"
         if coll == "vens" and any(o["venName"] == doc["venName"] for o in others):
             return f"venName {doc['venName']!r} exists"
         if coll == "resources":
@@ -391,6 +408,21 @@ class VtnDouble:
                     self.notifications.append((oo["callbackUrl"], note))
                     threading.Thread(target=_post, args=(oo["callbackUrl"], oo.get("bearerToken"),
                                                           note), daemon=True).start()
+
+
+def _collection(op: Operation) -> str:
+    """The collection an operation serves: its path's first segment (``events``, …)."""
+    return op.template.strip("/").split("/")[0]
+
+
+def _registration_errors(client: ClientCredentials, doc: Any) -> list[str]:
+    """A VEN registers itself and its resources with the ``VEN_…`` request forms (no
+    ``clientID``, no ``targets``: the VTN and BL set those); BL uses the ``BL_…`` forms."""
+    kind = doc.get("objectType", "") if isinstance(doc, dict) else ""
+    want = "VEN_" if client.role == "VEN" else "BL_"
+    if not kind.startswith(want):
+        return [f"objectType {kind!r}: a {client.role} client sends {want}…_REQUEST"]
+    return []
 
 
 def _post(url: str, token: str | None, note: dict) -> None:
