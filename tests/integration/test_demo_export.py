@@ -1,4 +1,4 @@
-"""``demo --cycles 16``, a run that net-exports (the EV covers the night's load and a little
+"""``demo --cycles 26``, a run that net-exports (the EV covers the night's load and a little
 more): the summary prints without a crash, with the storage-corrected emission filled and no
 empty comparison columns; progress is shown while the twin history is built; the figures
 include the envelope, lined up with its energy panel; the grid totals are kpis.json's."""
@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow  # the demo daemon against the real simulated serv
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo-export")
     lines: list[str] = []
-    doc = asyncio.run(root.run_demo(out, cycles=16, history_days=1, echo=lines.append,
+    doc = asyncio.run(root.run_demo(out, cycles=26, history_days=1, echo=lines.append,
                                     progress=lines.append))
     return out, lines, doc
 
@@ -49,7 +49,7 @@ def test_progress_is_shown_while_the_history_is_built(demo):
     pct = [ln for ln in before if ln.startswith("twin history under the rule-based")]
     assert len(pct) == 11 and "100 % of 1 days" in pct[-1]  # 0, 10, …, 100 %
     assert before[-1].startswith("history and identification done")
-    assert len(lines) - first_cycle == 16
+    assert len(lines) - first_cycle == 26
 
 
 def test_figures_include_the_envelope_lined_up(demo):

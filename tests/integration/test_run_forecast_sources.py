@@ -224,7 +224,10 @@ def test_cycle_plans_through_every_fault(fault, site, tmp_path, ref_now):
         res = cyc.run(cycle, t0 + SLOT)
         wall = time.perf_counter() - t
         assert res.level == "mpc", res.reason
-        assert res.timings_s["forecast"] < 0.5 + 0.8, res.timings_s  # the budget, plus the build
+        # the budget, plus the build as the first (fault-free) cycle took it on this machine, with
+        # slack: far below the 3-s delay of a slow server
+        build_s = first.timings_s["forecast"]
+        assert res.timings_s["forecast"] < 0.5 + 1.5 * build_s + 0.5, (res.timings_s, build_s)
         st = inputs.status()
         if fault == "partial":  # a shorter forecast is still a forecast
             # 6 h of values from the first time asked: the quarter hours up to 5.75 h from t0
