@@ -20,13 +20,14 @@ from prosumer_daemon.domain.plan import Plan, Setpoints, SolveReport
 from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.domain.timegrid import TimeGrid
 from prosumer_daemon.errors import SolverFailed, SolverTimeout
-from prosumer_daemon.optimization.inputs import MIN_PLAN_WIDTH_K, OcpInputs, prepare_inputs
+from prosumer_daemon.optimization.inputs import OcpInputs, prepare_inputs
 from prosumer_daemon.optimization.problem import OcpProblem, TrackingSpec, stored_kwh
 
 # grace added to a setpoint's lease beyond its step, so the next cycle can rewrite it in time
 LEASE_GRACE = timedelta(minutes=5)
 #: planned import (export) at or below this counts as "balanced by the battery" [kW]
 BALANCED_IMPORT_KW = 0.05
+FLEX_MARGIN_WIDTH_K = 0.1  # the band a window's comfort margin leaves below the planning bound
 
 
 def _quiet_highs_banner() -> None:
@@ -152,9 +153,11 @@ def set_parameters(ocp: OcpProblem, x: OcpInputs) -> None:
 
 def with_flex_margin(site: SiteParams, grid: TimeGrid, x: OcpInputs, windows) -> OcpInputs:
     """The rooms' lower bounds raised by ``flex.comfort_margin_k`` from each window's start to
-    its end plus the rebound horizon (kept ``MIN_PLAN_WIDTH_K`` below the upper bound, never
-    below the bound itself): while the power is held, the rooms start from a reserve against
-    what the plan does not see (an opened window). Soft like every comfort bound."""
+    its end plus the rebound horizon (kept ``FLEX_MARGIN_WIDTH_K`` below the planning upper
+    bound, never below the bound itself; not ``MIN_PLAN_WIDTH_K``, which in a narrow night band
+    with an upper back-off would leave no reserve at all): while the power is held, the rooms
+    start from a reserve against what the plan does not see (an opened window). Soft like every
+    comfort bound."""
     m = site.flex.comfort_margin_k
     if m <= 0 or not windows:
         return x
@@ -165,7 +168,7 @@ def with_flex_margin(site: SiteParams, grid: TimeGrid, x: OcpInputs, windows) ->
     if not mask.any():
         return x
     lo = x.t_room_lo_c.copy()
-    raised = np.minimum(lo[:, mask] + m, x.t_room_hi_c[:, mask] - MIN_PLAN_WIDTH_K)
+    raised = np.minimum(lo[:, mask] + m, x.t_room_hi_c[:, mask] - FLEX_MARGIN_WIDTH_K)
     lo[:, mask] = np.maximum(raised, lo[:, mask])
     return replace(x, t_room_lo_c=lo)
 

@@ -428,3 +428,25 @@ def test_window_steps_keep_the_soc_headroom_and_a_store_beyond_it_only_stays():
     high = MpcController(s).verify(state(s, soc_bat=99.0, soc_ev=85.0, ev_connected=True), fc,
                                    replace(win, power_kw=3.0), 0.25)
     assert high.soc_bat_pct.max() <= 99.0 + 1e-6
+
+
+def test_the_window_margin_survives_a_narrow_band_with_an_upper_back_off(relaxed):
+    """A 1-K night band planned [lo + 0.2, hi − 0.5] has no 0.5 K planning width left; the
+    window's comfort margin still raises the lower bound (up to 0.1 K below the planning upper
+    bound), outside the window nothing moves."""
+    from prosumer_daemon.optimization.inputs import prepare_inputs
+    from prosumer_daemon.optimization.mpc import TrackingWindow, with_flex_margin
+
+    s = relaxed.site
+    night = BandSchedule(22.0, 23.0, plan_margin_k=0.2, plan_margin_hi_k=0.5)
+    s = replace(s, rooms=tuple(replace(r, band=night) for r in s.rooms))
+    t0 = datetime(2021, 11, 15, 20, 0, tzinfo=UTC)
+    x = prepare_inputs(s, relaxed.grid, state(s), forecasts(t0))
+    np.testing.assert_allclose(x.t_room_lo_c, 22.0)  # the back-offs collide: lo + 0 here
+    np.testing.assert_allclose(x.t_room_hi_c, 22.5)
+    win = TrackingWindow(t0 + timedelta(hours=2), t0 + timedelta(hours=3), 1.0)
+    lo = with_flex_margin(s, relaxed.grid, x, [win]).t_room_lo_c
+    times = np.array(relaxed.grid.boundaries(t0))
+    inside = np.array([win.start_utc <= t <= win.end_utc + timedelta(hours=3) for t in times])
+    np.testing.assert_allclose(lo[:, inside], 22.0 + 0.3)
+    np.testing.assert_allclose(lo[:, ~inside], 22.0)
