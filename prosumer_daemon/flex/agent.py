@@ -26,7 +26,7 @@ from prosumer_daemon.domain.plan import Plan
 from prosumer_daemon.domain.signals import Forecasts, PlantState
 from prosumer_daemon.errors import SolveError
 from prosumer_daemon.flex.envelope import Envelope, build_envelope
-from prosumer_daemon.flex.service import FlexService
+from prosumer_daemon.flex.service import FlexService, asked
 from prosumer_daemon.optimization.envelope import EnvelopeProblems
 from prosumer_daemon.optimization.mpc import MpcController, TrackingWindow
 
@@ -104,10 +104,7 @@ class FlexAgent:
                                    TrackingWindow(start, end, p, kind=kind), tol,
                                    accepted=self.windows())
         except SolveError as err:
-            what = (f"hold {p:g} kW ± {tol:g} kW" if kind == "POWER" else
-                    f"keep the grid {'import' if kind == 'IMPORT_LIMIT' else 'export'} at most "
-                    f"{p:g} kW")
-            return f"the building cannot {what}: {err}", None
+            return f"the building cannot {asked(kind, p, tol)}: {err}", None
         with_req, without = plan.deficit_kh(), self._plan.deficit_kh()
         for name, kh in with_req.items():
             extra = kh - without[name]

@@ -220,8 +220,8 @@ class FlexService:
                                f"{p:g} kW is outside the power limits "
                                f"[{lo.max():.2f}, {hi.min():.2f}] kW over the window", env,
                                self._feasible(env, i, n_steps, p))
-        f = duration_steps(env.bands, i, p, tol_kw=TOL_KW)
-        if not limit and n_steps > f:
+        f = None if limit else duration_steps(env.bands, i, p, tol_kw=TOL_KW)
+        if f is not None and n_steps > f:
             return self._reply(req, now, "REJECTED", "OUTSIDE_ENVELOPE",
                                f"{p:g} kW can be held {f * 0.25:g} h from "
                                f"{req.window_start.isoformat()}; {n_steps * 0.25:g} h asked", env,
@@ -248,9 +248,7 @@ class FlexService:
         ci = None if env.ci_g_per_kwh is None else env.ci_g_per_kwh[i:k_end].copy()
         self.commitments[req.request_id] = Commitment(req, tol, committed.copy(), env.id,
                                                       ci_g_per_kwh=ci)
-        what = (f"hold {p:g} kW ± {tol:g} kW" if not limit else
-                f"keep the grid {'import' if req.kind == 'IMPORT_LIMIT' else 'export'} at most "
-                f"{p:g} kW (+ {tol:g} kW tolerance)")
+        what = asked(req.kind, p, tol) + (f" (+ {tol:g} kW tolerance)" if limit else "")
         resp = self._reply(req, now, "ACCEPTED", None, f"accepted: {what}", env,
                            committed=committed)
         self._status(self.commitments[req.request_id], now, S.SCHEDULED)
@@ -560,6 +558,15 @@ def _describe(err: ValidationError, limit: int = 5) -> str:
     if len(problems) > limit:
         lines.append(f"… and {len(problems) - limit} more")
     return "; ".join(lines)
+
+
+def asked(kind: str, power_kw: float, tol_kw: float) -> str:
+    """What a request of ``kind`` asks, in words: "hold P kW ± tol kW" or "keep the grid
+    import (export) at most P kW"."""
+    if kind == "POWER":
+        return f"hold {power_kw:g} kW ± {tol_kw:g} kW"
+    way = "import" if kind == "IMPORT_LIMIT" else "export"
+    return f"keep the grid {way} at most {power_kw:g} kW"
 
 
 def _requested_kw(req: FlexRequest, baseline_kw: float) -> float:
